@@ -1,0 +1,29 @@
+# The primary config: one group per plugin kind, then the experiment preset.
+# Select a plugin with GROUP=NAME, change a value with GROUP.KEY=VALUE,
+# apply a preset with +experiment=NAME, sweep with -m.
+defaults:
+  - paths: default
+  - task: deform
+  - backend: sim
+  - centerline: null       # only used when backend.observation=image
+  - features: pca
+  - estimator: r1
+  - controller: mpc
+  - experiment: null
+  - _self_
+  - override hydra/job_logging: none
+  - override hydra/hydra_logging: none
+
+seed: 0
+
+hydra:
+  run:
+    dir: ${paths.output_root}/runs/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}_${task.name}
+  sweep:
+    dir: ${paths.output_root}/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S-%f}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false
+  callbacks:
+    mlflow_sweep:
+      _target_: rodexp.tracking.SweepCallback

@@ -1,0 +1,8 @@
+# The paper's MPC (eq. 32-34). form: discrete (exact minimiser) | integral | paper (eq. 34 literally)
+name: mpc
+H: 4
+alpha: 1.0
+rho: 1.0
+q_weight: 1.0e-4
+Q_diag: []
+form: discrete

@@ -1,0 +1,21 @@
+# Shape servoing to target shapes (the paper's experiment). See rodexp/plugins/tasks/deform.py.
+name: deform
+n_targets: 1
+target_seed: 0
+target_min_change_rel: 0.03   # a target differs from the start by >= 3% of L RMS per point
+tol_rel: 0.004                # converged when the RMS point error <= 0.4% of the rod length
+max_steps: 300
+max_linear_step_m: 0.01       # the paper's saturation, per step and DOF
+max_angular_step_rad: 0.1
+saturation: scale             # scale (keep direction) | clip (per DOF)
+jacobian_init:
+  method: explore             # explore | identity | random
+  n_moves: 0                  # 0: 2q moves (+/- along each DOF)
+  amplitude_m: 0.005
+  amplitude_rad: 0.03
+  return_to_start: true
+  seed: 0
+fit_samples: 3000             # centerlines from random motions to fit the features (cached)
+fit_seed: 12345
+features_model: ""            # path to a saved features model; empty: fit (or use the cache)
+plots: true

@@ -1,0 +1,174 @@
+"""Model-predictive velocity controller of the paper (Sec. 3.4, eq. 32-34), and a damped
+pseudo-inverse servo for comparison.
+
+The cost (eq. 32), with beta = exp(-rho), 0 < alpha <= 1 and Q symmetric positive definite::
+
+    sum_{w=0..H} alpha^w ||(1 - beta^w) e - w J u||^2 + u^T Q u
+
+Setting its gradient (eq. 33) to zero gives the linear system
+
+    (A J^T J + Q) u = B J^T e,   A = sum_w w^2 alpha^w,   B = sum_w w alpha^w (1 - beta^w)
+
+``form`` selects how it is computed:
+
+- ``discrete`` (default): the sums above and a direct solve. This is the exact minimiser of
+  eq. 32, defined for every alpha in (0, 1] and every J, since A J^T J + Q > 0.
+- ``integral``: the paper's replacement of the sums by integrals from 0 to H (eq. 34's a and
+  b - c; NOTES.md verified a = int w^2 alpha^w dw and b - c = int w alpha^w (1 - beta^w) dw),
+  with the limits a = H^3/3, b = H^2/2 at alpha = 1 where eq. 34 divides by ln(alpha) = 0,
+  and a direct solve.
+- ``paper``: eq. 34 literally, u = (a J + J^{T+} Q)^+ (b - c) e with pseudo-inverses and
+  the integral coefficients (alpha = 1 handled by the same limits). Kept for side-by-side
+  comparison; for a full-column-rank J it equals ``integral``.
+
+Saturation is not applied here: the servo loop applies it in one place for every
+controller (``rodexp.loop.saturate``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rodexp.interfaces import Plugin
+
+FORMS = ("discrete", "integral", "paper")
+
+
+def mpc_coefficients(H: float, alpha: float, rho: float, form: str = "discrete") -> tuple:
+    """Return (A, B): the weights of J^T J and J^T e in the stationarity condition.
+
+    discrete: A = sum_{w=0}^{H} w^2 alpha^w, B = sum_{w=0}^{H} w alpha^w (1 - beta^w).
+    integral/paper: A = a, B = b - c of eq. 34 (integrals over [0, H]).
+    """
+    if not (0.0 < alpha <= 1.0):
+        raise ValueError(f"alpha must be in (0, 1], got {alpha}")
+    if rho <= 0:
+        raise ValueError(f"rho must be > 0, got {rho}")
+    if H <= 0:
+        raise ValueError(f"H must be > 0, got {H}")
+    beta = np.exp(-rho)
+    if form == "discrete":
+        w = np.arange(0, int(round(H)) + 1, dtype=float)
+        aw = alpha**w
+        return float(np.sum(w**2 * aw)), float(np.sum(w * aw * (1.0 - beta**w)))
+    if form in ("integral", "paper"):
+        return _int_w2(H, alpha), _int_w(H, alpha) - _int_w(H, alpha * beta)
+    raise ValueError(f"form {form!r} not in {FORMS}")
+
+
+def _int_wn(H: float, x: float, n: int) -> float:
+    """int_0^H w^n x^w dw, accurate for every x in (0, 1].
+
+    Near x = 1 the closed forms of eq. 34 cancel catastrophically (they divide by powers of
+    ln x), so for |H ln x| < 0.5 the integral is summed as the series
+    sum_k (ln x)^k H^(n+k+1) / (k! (n+k+1)), whose terms fall faster than 0.5^k / k!.
+    """
+    lx = float(np.log(x))
+    if abs(H * lx) < 0.5:
+        total, term = 0.0, 1.0  # term = (ln x)^k / k!
+        for k in range(40):
+            total += term * H ** (n + k + 1) / (n + k + 1)
+            term *= lx / (k + 1)
+        return total
+    xH = x**H
+    b = (H * xH * lx - xH + 1.0) / lx**2  # eq. 34's b (and c with x = alpha beta)
+    if n == 1:
+        return float(b)
+    if n == 2:
+        return float((H**2 * xH - 2.0 * b) / lx)  # eq. 34's a
+    raise ValueError(f"n must be 1 or 2, got {n}")
+
+
+def _int_w(H: float, x: float) -> float:
+    """int_0^H w x^w dw = (H x^H ln x - x^H + 1) / ln^2 x (eq. 34's b, c); H^2/2 at x = 1."""
+    return _int_wn(H, x, 1)
+
+
+def _int_w2(H: float, x: float) -> float:
+    """int_0^H w^2 x^w dw = (H^2 x^H - 2 b) / ln x (eq. 34's a); H^3/3 at x = 1."""
+    return _int_wn(H, x, 2)
+
+
+def _check(s, s_star, J):
+    s = np.asarray(s, dtype=float).reshape(-1)
+    s_star = np.asarray(s_star, dtype=float).reshape(-1)
+    J = np.asarray(J, dtype=float)
+    if J.ndim != 2 or J.shape[0] != s.shape[0] or s_star.shape != s.shape:
+        raise ValueError(
+            f"shapes do not match: s {s.shape}, s_star {s_star.shape}, J {J.shape} (need (p, q))"
+        )
+    return s, s_star, J
+
+
+@dataclass
+class MPCConfig:
+    """H: prediction horizon (steps). alpha: discount in (0, 1]. rho: rate of the reference
+    trajectory s_ref(w) = s* - exp(-rho w) e. Q = q_weight * I, or diag(Q_diag) if given
+    (length q). form: discrete | integral | paper (see the module docstring)."""
+
+    H: int = 4
+    alpha: float = 1.0
+    rho: float = 1.0
+    q_weight: float = 1e-4
+    Q_diag: list[float] = field(default_factory=list)
+    form: str = "discrete"
+
+    def validate(self) -> None:
+        if self.form not in FORMS:
+            raise ValueError(f"form {self.form!r} not in {FORMS}")
+        mpc_coefficients(self.H, self.alpha, self.rho, self.form)
+        if self.q_weight <= 0 and not self.Q_diag:
+            raise ValueError(f"q_weight must be > 0 (Q positive definite), got {self.q_weight}")
+        if any(v <= 0 for v in self.Q_diag):
+            raise ValueError(f"Q_diag entries must be > 0 (Q positive definite): {self.Q_diag}")
+
+
+class MPC(Plugin):
+    """The paper's MPC (eq. 32-34): command(s, s*, J) -> u (q,). See the module docstring."""
+
+    Config = MPCConfig
+
+    def _Q(self, q: int) -> np.ndarray:
+        if self.cfg.Q_diag:
+            if len(self.cfg.Q_diag) != q:
+                raise ValueError(f"Q_diag has {len(self.cfg.Q_diag)} entries, the robot has q={q}")
+            return np.diag(np.asarray(self.cfg.Q_diag, dtype=float))
+        return self.cfg.q_weight * np.eye(q)
+
+    def command(self, s: np.ndarray, s_star: np.ndarray, J: np.ndarray) -> np.ndarray:
+        s, s_star, J = _check(s, s_star, J)
+        e = s_star - s
+        A, B = mpc_coefficients(self.cfg.H, self.cfg.alpha, self.cfg.rho, self.cfg.form)
+        Q = self._Q(J.shape[1])
+        if self.cfg.form == "paper":
+            M = A * J + np.linalg.pinv(J.T) @ Q
+            return np.linalg.pinv(M) @ (B * e)
+        return np.linalg.solve(A * (J.T @ J) + Q, B * (J.T @ e))
+
+
+@dataclass
+class DampedPinvConfig:
+    """u = gain * (J^T J + damping^2 I)^{-1} J^T e (damped least squares)."""
+
+    gain: float = 0.5
+    damping: float = 1e-3
+
+    def validate(self) -> None:
+        if self.gain <= 0:
+            raise ValueError(f"gain must be > 0, got {self.gain}")
+        if self.damping < 0:
+            raise ValueError(f"damping must be >= 0, got {self.damping}")
+
+
+class DampedPinv(Plugin):
+    """Damped pseudo-inverse servo u = lambda J^+ e, the classic visual-servoing law."""
+
+    Config = DampedPinvConfig
+
+    def command(self, s: np.ndarray, s_star: np.ndarray, J: np.ndarray) -> np.ndarray:
+        s, s_star, J = _check(s, s_star, J)
+        q = J.shape[1]
+        lhs = J.T @ J + (self.cfg.damping**2) * np.eye(q)
+        return self.cfg.gain * np.linalg.lstsq(lhs, J.T @ (s_star - s), rcond=None)[0]

@@ -1,0 +1,273 @@
+"""Task ``deform``: servo the rod into target shapes (the paper's shape-servoing experiment).
+
+For each target (Sec. 5.3, done the same way in simulation): from the start pose, move the
+grippers to a random reachable pose, record its centerline c* (a shape that differs from the
+start by at least ``target_min_change_rel`` x rod length RMS per point), move back to the
+start, estimate J_0 by small exploratory moves, then servo with the configured features,
+estimator and controller until the RMS point error is at most ``tol_rel`` x rod length, or
+``max_steps`` have passed.
+
+The targets depend only on ``target_seed`` and the backend config, so every job of a sweep
+over estimators or controllers works on identical targets.
+
+The feature extractor is fitted on centerlines from random gripper motions (``fit_samples``
+shapes) and cached under ``outputs/cache/features/<hash>``, keyed by the backend config,
+the features config and the sampling settings, so a second run neither regenerates nor
+refits.
+
+Logged: per step ``T1``, ``T2`` (a-priori J), ``T3``, ``u_norm``, ``e_norm`` (for the first
+target, with step numbers); per target ``target_steps``, ``target_final_T3``,
+``target_converged`` (step = target index); summary ``steps`` (median over targets),
+``converged`` (1 if every target converged), ``success_rate``, ``final_T3`` (median),
+``final_rms_m``, ``time_s``. Plots: T3 and |u| over the steps, and the shape progress.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rodexp import loop, metrics
+from rodexp.interfaces import Plugin
+
+CACHE_VERSION = 1
+
+
+@dataclass
+class DeformConfig:
+    n_targets: int = 1
+    target_seed: int = 0
+    target_min_change_rel: float = 0.03
+    tol_rel: float = 0.004
+    max_steps: int = 300
+    max_linear_step_m: float = 0.01
+    max_angular_step_rad: float = 0.1
+    saturation: str = "scale"
+    jacobian_init: loop.JacobianInit = field(default_factory=loop.JacobianInit)
+    fit_samples: int = 3000
+    fit_seed: int = 12345
+    features_model: str = ""
+    plots: bool = True
+
+    def validate(self) -> None:
+        if self.n_targets < 1:
+            raise ValueError(f"n_targets must be >= 1, got {self.n_targets}")
+        if self.tol_rel <= 0:
+            raise ValueError(f"tol_rel must be > 0, got {self.tol_rel}")
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        if self.saturation not in ("scale", "clip"):
+            raise ValueError(f"saturation {self.saturation!r} not in ('scale', 'clip')")
+        self.jacobian_init.validate()
+
+
+def _plain_cfg(node: Any) -> Any:
+    from omegaconf import OmegaConf
+
+    try:
+        return OmegaConf.to_container(node, resolve=True)
+    except ValueError:
+        return node
+
+
+def random_motion_centerlines(
+    backend: Any, n: int, rng: np.random.Generator, max_step_m: float, max_step_rad: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Centerlines along a random motion through the workspace: random feasible targets
+    (``backend.sample_r``) reached quasi-statically in steps of at most the given sizes,
+    every intermediate shape recorded. Returns (C (n, N, 2), R (n, q))."""
+    obs = backend.reset()
+    is_ang = np.asarray(backend.dof_is_angular, dtype=bool)
+    limits = np.where(is_ang, max_step_rad, max_step_m)
+    C, R = [], []
+    r = np.asarray(obs.r, dtype=float)
+    while len(C) < n:
+        target = np.asarray(backend.sample_r(rng), dtype=float)
+        delta = target - r
+        n_sub = max(1, int(np.ceil(np.max(np.abs(delta) / limits))))
+        for _ in range(n_sub):
+            obs = backend.apply(delta / n_sub)
+            C.append(np.asarray(obs.centerline, dtype=float))
+            R.append(np.asarray(obs.r, dtype=float))
+            if len(C) >= n:
+                break
+        r = np.asarray(obs.r, dtype=float)
+    return np.array(C), np.array(R)
+
+
+def _cache_key(cfg: Any, task_cfg: DeformConfig) -> str:
+    payload = {
+        "version": CACHE_VERSION,
+        "backend": _plain_cfg(cfg.backend),
+        "features": _plain_cfg(cfg.features),
+        "fit_samples": task_cfg.fit_samples,
+        "fit_seed": task_cfg.fit_seed,
+        "max_linear_step_m": task_cfg.max_linear_step_m,
+        "max_angular_step_rad": task_cfg.max_angular_step_rad,
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def fitted_features(ctx: Any, task_cfg: DeformConfig) -> tuple[Any, dict]:
+    """The features plugin of this run, fitted: loaded from ``features_model``, from the
+    cache, or fitted on fresh random-motion centerlines and cached (atomically)."""
+    features = ctx.create("features")
+    cls = type(features)
+    if task_cfg.features_model:
+        return cls.load(task_cfg.features_model), {"features_source": "file"}
+    key = _cache_key(ctx.cfg, task_cfg)
+    cache = Path(ctx.cache_dir) / "features" / key
+    meta_path = cache / "meta.json"
+    if meta_path.exists():
+        meta = json.loads(meta_path.read_text())
+        return cls.load(cache / meta["model_file"]), {"features_source": "cache", "key": key}
+    t0 = time.perf_counter()
+    backend = ctx.create("backend")
+    try:
+        C, _ = random_motion_centerlines(
+            backend,
+            task_cfg.fit_samples,
+            np.random.default_rng(task_cfg.fit_seed),
+            task_cfg.max_linear_step_m,
+            task_cfg.max_angular_step_rad,
+        )
+    finally:
+        backend.close()
+    gen_s = time.perf_counter() - t0
+    features.fit(C.reshape(len(C), -1))
+    fit_s = time.perf_counter() - t0 - gen_s
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=cache.parent))
+    model_path = Path(features.save(tmp / "model"))
+    (tmp / "meta.json").write_text(
+        json.dumps({"model_file": model_path.name, "key": key, "n": len(C),
+                    "features": _plain_cfg(ctx.cfg.features)})
+    )
+    try:
+        os.rename(tmp, cache)  # atomic: a parallel job that lost the race keeps its own copy
+    except OSError:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return features, {"features_source": "fitted", "key": key, "gen_s": gen_s, "fit_s": fit_s}
+
+
+def make_target(backend: Any, rng: np.random.Generator, obs0: Any, min_change: float,
+                attempts: int = 50) -> tuple[np.ndarray, np.ndarray]:
+    """Move to a random reachable pose whose shape differs from the start by at least
+    ``min_change`` (RMS per point), record c*, move back. Returns (c*, r*)."""
+    c0 = np.asarray(obs0.centerline, dtype=float)
+    r0 = np.asarray(obs0.r, dtype=float)
+    for _ in range(attempts):
+        r_star = np.asarray(backend.sample_r(rng), dtype=float)
+        obs = backend.move_to(r_star)
+        c_star = np.asarray(obs.centerline, dtype=float)
+        backend.move_to(r0)
+        if metrics.rms_point_error(c_star, c0) >= min_change:
+            return c_star, r_star
+    raise RuntimeError(
+        f"no target differing from the start by >= {min_change:.4g} RMS per point in "
+        f"{attempts} attempts: lower target_min_change_rel or widen the workspace"
+    )
+
+
+class DeformTask(Plugin):
+    """Shape servoing to target shapes; see the module docstring."""
+
+    Config = DeformConfig
+
+    def run(self, ctx: Any) -> dict[str, float]:
+        tc: DeformConfig = self.cfg
+        features, finfo = fitted_features(ctx, tc)
+        ctx.set_tag("rodexp.features_source", finfo["features_source"])
+        for k in ("gen_s", "fit_s"):
+            if k in finfo:
+                ctx.log_metric(f"features_{k}", finfo[k])
+        backend = ctx.create("backend")
+        estimator = ctx.create("estimator")
+        controller = ctx.create("controller")
+        results = []
+        try:
+            obs0 = backend.reset(seed=ctx.seed)
+            L = float(backend.rod_length_m)
+            servo_cfg = loop.ServoConfig(
+                max_steps=tc.max_steps,
+                tol=tc.tol_rel * L,
+                max_linear_step_m=tc.max_linear_step_m,
+                max_angular_step_rad=tc.max_angular_step_rad,
+                saturation=tc.saturation,
+                jacobian_init=tc.jacobian_init,
+            )
+            p = int(np.asarray(features.encode(np.asarray(obs0.centerline).reshape(1, -1))).size)
+            for i in range(tc.n_targets):
+                rng = np.random.default_rng([tc.target_seed, i])
+                obs = backend.move_to(np.asarray(obs0.r))
+                c_star, _ = make_target(backend, rng, obs, tc.target_min_change_rel * L)
+                obs = backend.move_to(np.asarray(obs0.r))
+                J0, obs = loop.initial_jacobian(backend, features, tc.jacobian_init, p, obs)
+
+                def on_step(k, row, _i=i):
+                    if _i == 0:
+                        ctx.log_metrics(row, step=k)
+
+                res = loop.servo(backend, features, estimator, controller, c_star, servo_cfg,
+                                 obs, J0, on_step=on_step)
+                results.append(res)
+                ctx.log_metrics(
+                    {"target_steps": res.steps, "target_final_T3": res.final_T3,
+                     "target_converged": float(res.converged)},
+                    step=i,
+                )
+                if i == 0 and tc.plots:
+                    self._plots(ctx, res, c_star)
+                    ctx.log_dict(
+                        {"c_star": c_star.tolist(), "history": res.history,
+                         "J_final": res.J.tolist()},
+                        "trajectory.json",
+                    )
+        finally:
+            backend.close()
+        conv = np.array([r.converged for r in results])
+        return {
+            "steps": float(np.median([r.steps for r in results])),
+            "converged": float(conv.all()),
+            "success_rate": float(conv.mean()),
+            "final_T3": float(np.median([r.final_T3 for r in results])),
+            "final_rms_m": float(np.median([r.final_rms for r in results])),
+            "time_s": float(np.sum([r.time_s for r in results])),
+            "n_targets": float(len(results)),
+        }
+
+    @staticmethod
+    def _plots(ctx: Any, res: loop.ServoResult, c_star: np.ndarray) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+        steps = np.arange(1, len(res.history["T3"]) + 1)
+        axes[0].plot(steps, res.history["T3"])
+        axes[0].set(xlabel="step", ylabel="T3 = ||c - c*||", yscale="log", title="T3")
+        axes[1].plot(steps, res.history["u_norm"])
+        axes[1].set(xlabel="step", ylabel="|u|", title="command norm")
+        fig.tight_layout()
+        ctx.log_figure(fig, "plots/T3_u.png")
+
+        fig, ax = plt.subplots(figsize=(5, 5))
+        n = len(res.centerlines)
+        picks = sorted({0, n // 4, n // 2, (3 * n) // 4, n - 1})
+        for j in picks:
+            c = res.centerlines[j]
+            ax.plot(c[:, 0], c[:, 1], color=plt.cm.viridis(j / max(n - 1, 1)), label=f"step {j}")
+        ax.plot(c_star[:, 0], c_star[:, 1], "r--", lw=2, label="target c*")
+        ax.set(aspect="equal", xlabel="x (m)", ylabel="y (m)", title="shape progress")
+        ax.legend(fontsize=7)
+        ctx.log_figure(fig, "plots/shape_progress.png")

@@ -1,0 +1,170 @@
+"""The Hydra entry point: ``rodexp`` and ``python -m rodexp``.
+
+    rodexp                                   # the default task (deform) on the simulator
+    rodexp estimator=sr1 controller.H=8      # overrides
+    rodexp -m seed=0,1,2 hydra/launcher=joblib   # a sweep, jobs in parallel
+    rodexp --list                            # what is registered, by kind
+
+Before anything runs, every selected plugin's parameters are checked against its schema, so
+a mistyped key fails at once with its name and the allowed ones.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from rodexp import registry
+
+GROUPS = ("backend", "centerline", "features", "estimator", "controller", "task")
+
+
+def conf_dir() -> str:
+    """Absolute path of the packaged configs (works editable, as a wheel, from any cwd)."""
+    return str(Path(str(resources.files("rodexp.conf"))).resolve())
+
+
+def _register_plugin_configs() -> None:
+    """Make every registered plugin selectable as ``kind=name``, also those shipped by
+    third-party packages without a YAML file: their config node is the plugin's schema."""
+    import dataclasses
+
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    root = Path(conf_dir())
+    for kind in GROUPS:
+        for name in registry.available(kind):
+            if (root / kind / f"{name}.yaml").exists():
+                continue
+            try:
+                schema = registry.config_schema(kind, name)
+            except registry.RegistryError as exc:
+                print(f"[rodexp] warning: {exc}", file=sys.stderr)
+                continue
+            node: dict[str, Any] = {"name": name}
+            if schema is not None:
+                for f in dataclasses.fields(schema):
+                    if f.default is not dataclasses.MISSING:
+                        node[f.name] = f.default
+                    elif f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+                        node[f.name] = f.default_factory()  # type: ignore[misc]
+            cs.store(group=kind, name=name, node=node)
+
+
+def validate(cfg: Any) -> dict[str, Any]:
+    """Check every selected plugin's params against its schema; return the Config objects."""
+    out = {}
+    for kind in GROUPS:
+        node = cfg.get(kind)
+        if node is None:
+            continue
+        params = registry._plain(node)
+        if not isinstance(params, dict) or "name" not in params:
+            raise registry.PluginConfigError(
+                f"config group {kind!r} must select a plugin (a mapping with a 'name' key); "
+                f"registered: {', '.join(registry.available(kind))}"
+            )
+        name = params.pop("name")
+        out[kind] = registry.validate_params(kind, name, params)
+    return out
+
+
+def run(cfg: Any) -> dict[str, float]:
+    """Run one job: validate, open its MLflow run, run the task, close the run."""
+    from hydra.core.hydra_config import HydraConfig
+
+    from rodexp import tracking
+
+    try:
+        validate(cfg)
+    except (registry.RegistryError, registry.PluginConfigError) as exc:
+        print(f"[rodexp] config error: {exc}", file=sys.stderr)
+        raise
+    hc = HydraConfig.get() if HydraConfig.initialized() else None
+    run_dir = Path(hc.runtime.output_dir) if hc is not None else tracking.output_root(cfg) / "run"
+    tracker = tracking.start_run(cfg, run_dir, hc)
+    ctx = tracking.RunContext(cfg, run_dir, tracker)
+    print(
+        f"[rodexp] task {cfg.task.name}: run folder {run_dir}\n"
+        f"[rodexp] MLflow run {tracker.run_id} (experiment {cfg.task.name!r}) at {tracker.uri}",
+        flush=True,
+    )
+    previous = signal.getsignal(signal.SIGTERM)
+
+    def _on_sigterm(signum, frame):  # noqa: ARG001
+        raise KeyboardInterrupt("SIGTERM")
+
+    try:
+        signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread (some launchers)
+        previous = None
+    status = "FAILED"
+    try:
+        task = ctx.create("task")
+        summary = task.run(ctx) or {}
+        ctx.log_metrics({k: v for k, v in summary.items() if _is_number(v)})
+        status = "FINISHED"
+    except KeyboardInterrupt as exc:
+        status = "KILLED"
+        tracking.failure_artifact(tracker, exc)
+        raise
+    except BaseException as exc:
+        tracking.failure_artifact(tracker, exc)
+        raise
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+        tracker.terminate(status)
+        print(f"[rodexp] run {tracker.run_id} {status}", flush=True)
+    _print_summary(cfg, summary, run_dir, tracker)
+    return summary
+
+
+def _is_number(v: Any) -> bool:
+    try:
+        float(v)
+    except (TypeError, ValueError):
+        return False
+    return not isinstance(v, bool) or True
+
+
+def _print_summary(cfg: Any, summary: dict, run_dir: Path, tracker: Any) -> None:
+    items = ", ".join(
+        f"{k}={v:.6g}" if isinstance(v, float) else f"{k}={v}" for k, v in summary.items()
+    )
+    uri = tracker.uri
+    ui = f"mlflow ui --backend-store-uri {uri}" if uri.startswith("sqlite:") else uri
+    print(f"[rodexp] {cfg.task.name}: {items}\n[rodexp] browse: {ui}", flush=True)
+
+
+def _list(argv: list[str]) -> int:
+    kinds = [a for a in argv if not a.startswith("-")] or list(registry.KINDS)
+    for kind in kinds:
+        print(f"{kind}:")
+        for name in registry.available(kind):
+            print(f"  {name:<18} {registry.get_spec(kind, name).source}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> Any:
+    import hydra
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("--list", "list"):
+        return _list(argv[1:])
+    _register_plugin_configs()
+
+    @hydra.main(version_base="1.3", config_path=conf_dir(), config_name="config")
+    def _app(cfg: Any) -> Any:
+        return run(cfg)
+
+    sys.argv = [sys.argv[0], *argv]
+    return _app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,266 @@
+"""The one closed servo loop; every task that servos calls :func:`servo`.
+
+Per control period k (NOTES.md, "The loop")::
+
+    c_k = centerline(observation)           (N, 2)
+    s_k = features.encode(c_k)              (p,)
+    y_k = s_k - s_{k-1}, u_k = r_k - r_{k-1}
+    J_k = estimator.update(u_k, y_k)        (p, q)
+    u   = controller.command(s_k, s*, J_k)  (q,)
+    u   = saturate(u)                       the one place where limits are applied
+    observation = backend.apply(u)
+
+The loop knows no rod physics and no image processing: it talks to plugins only.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from rodexp import metrics
+from rodexp.interfaces import Observation, ObservationError
+
+
+@dataclass
+class JacobianInit:
+    """How J_0 is obtained (Sec. 4.2: small non-collinear exploratory motions, not I).
+
+    method: ``explore`` (moves, then least squares), ``identity`` or ``random``.
+    n_moves: number of exploratory moves (>= q for a full-rank J_0; default 2 q when 0).
+    amplitude_m / amplitude_rad: size of each move along linear / angular DOFs.
+    return_to_start: move back to the starting pose after exploring.
+    """
+
+    method: str = "explore"
+    n_moves: int = 0
+    amplitude_m: float = 0.005
+    amplitude_rad: float = 0.03
+    return_to_start: bool = True
+    seed: int = 0
+
+    def validate(self) -> None:
+        allowed = ("explore", "identity", "random")
+        if self.method not in allowed:
+            raise ValueError(f"jacobian_init.method {self.method!r} not in {allowed}")
+
+
+@dataclass
+class ServoConfig:
+    """Loop settings. SI units in the names; limits apply per step, per DOF.
+
+    tol: convergence threshold on the RMS point error between c and c* (centerline units);
+      ``deform`` sets it from ``tol_rel`` x rod length in the direct path.
+    saturation: ``scale`` shrinks the whole command so every DOF is within its limit
+      (keeps the direction); ``clip`` clips each DOF independently.
+    """
+
+    max_steps: int = 300
+    tol: float = 0.004
+    max_linear_step_m: float = 0.01
+    max_angular_step_rad: float = 0.1
+    saturation: str = "scale"
+    jacobian_init: JacobianInit = field(default_factory=JacobianInit)
+
+
+@dataclass
+class ServoResult:
+    converged: bool
+    steps: int
+    final_T3: float
+    final_rms: float
+    time_s: float
+    history: dict[str, list[float]]
+    centerlines: list[np.ndarray]
+    J: np.ndarray
+    reason: str
+
+
+def saturate(
+    u: np.ndarray,
+    is_angular: np.ndarray,
+    max_linear: float,
+    max_angular: float,
+    mode: str = "scale",
+) -> tuple[np.ndarray, bool]:
+    """Limit a command per DOF: |u_i| <= max_linear (m) or max_angular (rad) per step.
+
+    Returns (u_saturated, was_saturated). Non-finite commands raise ValueError: a NaN must
+    never reach a robot.
+    """
+    u = np.asarray(u, dtype=float)
+    if not np.all(np.isfinite(u)):
+        raise ValueError(f"controller produced a non-finite command {u!r}")
+    limits = np.where(np.asarray(is_angular, dtype=bool), max_angular, max_linear)
+    ratio = np.abs(u) / limits
+    worst = float(ratio.max()) if ratio.size else 0.0
+    if worst <= 1.0:
+        return u, False
+    if mode == "scale":
+        return u / worst, True
+    if mode == "clip":
+        return np.clip(u, -limits, limits), True
+    raise ValueError(f"saturation mode {mode!r} not in ('scale', 'clip')")
+
+
+def centerline_of(obs: Observation, extractor: Any = None) -> np.ndarray:
+    """The observation's centerline: from the backend directly, or extracted from its image."""
+    if extractor is not None and obs.image is not None:
+        c = np.asarray(extractor.extract(obs.image), dtype=float)
+    elif obs.centerline is not None:
+        c = np.asarray(obs.centerline, dtype=float)
+    else:
+        raise ObservationError(
+            "observation has neither a centerline nor an image with a centerline extractor"
+        )
+    if c.ndim != 2 or c.shape[1] != 2 or len(c) < 2:
+        raise ObservationError(f"centerline must have shape (N, 2), got {c.shape}")
+    if not np.all(np.isfinite(c)):
+        raise ObservationError("centerline contains NaN or inf")
+    return c
+
+
+def encode(features: Any, c: np.ndarray) -> np.ndarray:
+    s = np.asarray(features.encode(c.reshape(1, -1)), dtype=float).reshape(-1)
+    if not np.all(np.isfinite(s)):
+        raise ObservationError("feature vector contains NaN or inf")
+    return s
+
+
+def initial_jacobian(
+    backend: Any,
+    features: Any,
+    init: JacobianInit,
+    p: int,
+    obs: Observation,
+    extractor: Any = None,
+) -> tuple[np.ndarray, Observation]:
+    """J_0 by small non-collinear exploratory moves (Sec. 4.2), or identity / random.
+
+    ``explore``: moves +a e_i then -a e_i for each DOF i in turn (2q moves, the default),
+    or for n_moves > 2q additional random unit moves; J_0 = Y U^+ (least squares).
+    Returns (J_0, the observation after exploring).
+    """
+    q = backend.q
+    is_ang = np.asarray(getattr(backend, "dof_is_angular", np.zeros(q, bool)), dtype=bool)
+    amp = np.where(is_ang, init.amplitude_rad, init.amplitude_m)
+    rng = np.random.default_rng(init.seed)
+    if init.method == "identity":
+        return np.eye(p, q), obs
+    if init.method == "random":
+        return rng.normal(scale=1.0 / np.sqrt(q), size=(p, q)), obs
+    n_moves = init.n_moves if init.n_moves > 0 else 2 * q
+    moves = []
+    for i in range(min(n_moves, 2 * q)):
+        d = np.zeros(q)
+        d[i // 2] = 1.0 if i % 2 == 0 else -1.0
+        moves.append(d)
+    while len(moves) < n_moves:
+        d = rng.normal(size=q)
+        moves.append(d / np.abs(d).max())
+    s_prev = encode(features, centerline_of(obs, extractor))
+    U, Y = [], []
+    total = np.zeros(q)
+    for d in moves:
+        u = d * amp
+        obs = backend.apply(u)
+        s = encode(features, centerline_of(obs, extractor))
+        U.append(u)
+        Y.append(s - s_prev)
+        s_prev = s
+        total += u
+    U_arr, Y_arr = np.array(U).T, np.array(Y).T  # (q, n), (p, n)
+    J0 = Y_arr @ np.linalg.pinv(U_arr)
+    if init.return_to_start and np.any(total != 0):
+        obs = backend.apply(-total)
+    return J0, obs
+
+
+def servo(
+    backend: Any,
+    features: Any,
+    estimator: Any,
+    controller: Any,
+    c_star: np.ndarray,
+    cfg: ServoConfig,
+    obs: Observation,
+    J0: np.ndarray,
+    extractor: Any = None,
+    on_step: Callable[[int, dict[str, float]], None] | None = None,
+) -> ServoResult:
+    """Drive the rod from the shape in ``obs`` to ``c_star``; returns the run's result.
+
+    ``on_step(k, metrics)`` is called after every step with T1, T2, T3, |u|, |e| (for
+    logging as it happens). Stops when converged (RMS point error <= cfg.tol) or after
+    cfg.max_steps.
+    """
+    c_star = np.asarray(c_star, dtype=float)
+    s_star = encode(features, c_star)
+    is_ang = np.asarray(getattr(backend, "dof_is_angular", np.zeros(backend.q, bool)), bool)
+    estimator.reset(np.array(J0, dtype=float))
+    c = centerline_of(obs, extractor)
+    s = encode(features, c)
+    s_hat = s.copy()
+    history: dict[str, list[float]] = {
+        k: [] for k in ("T1", "T2", "T3", "u_norm", "e_norm", "saturated", "step_ms")
+    }
+    centerlines = [c]
+    t0 = time.perf_counter()
+    T3 = metrics.t3(c, c_star)
+    if metrics.converged(c, c_star, cfg.tol):
+        return ServoResult(True, 0, T3, metrics.rms_point_error(c, c_star), 0.0, history,
+                           centerlines, estimator.J, "converged")
+    reason = "max_steps"
+    done = False
+    k = 0
+    for k in range(1, cfg.max_steps + 1):
+        t_step = time.perf_counter()
+        u_raw = np.asarray(controller.command(s, s_star, estimator.J), dtype=float).reshape(-1)
+        u, sat = saturate(
+            u_raw, is_ang, cfg.max_linear_step_m, cfg.max_angular_step_rad, cfg.saturation
+        )
+        step_ms = (time.perf_counter() - t_step) * 1e3
+        obs = backend.apply(u)
+        u_applied = np.asarray(obs.info.get("u_applied", u), dtype=float)
+        c = centerline_of(obs, extractor)
+        t_step = time.perf_counter()
+        s_new = encode(features, c)
+        y = s_new - s
+        J_prior = np.array(estimator.J, copy=True)
+        J = estimator.update(u_applied, y)
+        step_ms += (time.perf_counter() - t_step) * 1e3
+        s_hat = s_hat + J @ u_applied
+        s = s_new
+        T3 = metrics.t3(c, c_star)
+        row = {
+            "T1": metrics.t1(s, s_hat),
+            "T2": metrics.t2(y, J_prior, u_applied),
+            "T3": T3,
+            "u_norm": float(np.linalg.norm(u_applied)),
+            "e_norm": float(np.linalg.norm(s_star - s)),
+            "saturated": float(sat),
+            "step_ms": step_ms,
+        }
+        for key, value in row.items():
+            history[key].append(value)
+        centerlines.append(c)
+        if on_step is not None:
+            on_step(k, row)
+        if metrics.converged(c, c_star, cfg.tol):
+            reason, done = "converged", True
+            break
+    return ServoResult(
+        converged=done,
+        steps=k,
+        final_T3=T3,
+        final_rms=metrics.rms_point_error(c, c_star),
+        time_s=time.perf_counter() - t0,
+        history=history,
+        centerlines=centerlines,
+        J=np.array(estimator.J),
+        reason=reason,
+    )

@@ -1,0 +1,120 @@
+"""End-to-end runs of the ``rodexp`` command, read back through MLflow's client."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from mlflow.tracking import MlflowClient
+
+
+def _run(args, outputs, extra_env=None, check=True, timeout=600):
+    env = dict(os.environ)
+    env["RODEXP_OUTPUT_DIR"] = str(outputs)
+    env["MLFLOW_TRACKING_URI"] = "sqlite:///" + str(outputs / "mlflow.db")
+    env["HYDRA_FULL_ERROR"] = "1"
+    env.update(extra_env or {})
+    proc = subprocess.run(
+        [sys.executable, "-m", "rodexp", *args],
+        capture_output=True, text=True, env=env, timeout=timeout, cwd=str(outputs.parent),
+    )
+    if check and proc.returncode != 0:
+        raise AssertionError(f"rodexp {args} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}")
+    return proc
+
+
+def _client(outputs):
+    return MlflowClient(tracking_uri="sqlite:///" + str(outputs / "mlflow.db"))
+
+
+def _runs(outputs, experiment):
+    client = _client(outputs)
+    exp = client.get_experiment_by_name(experiment)
+    assert exp is not None, f"no MLflow experiment {experiment!r}"
+    return client, client.search_runs([exp.experiment_id])
+
+
+def test_list_shows_registered_plugins(tmp_path):
+    out = _run(["--list"], tmp_path / "outputs").stdout
+    for word in ("backend:", "sim", "estimator:", "r1", "bfgs", "controller:", "mpc", "task:"):
+        assert word in out
+
+
+def test_config_error_fails_before_any_run(tmp_path):
+    outputs = tmp_path / "outputs"
+    proc = _run(["estimator=r1", "+estimator.stpe=2"], outputs, check=False)
+    assert proc.returncode != 0
+    assert "'stpe'" in proc.stderr and "allowed:" in proc.stderr
+    assert not (outputs / "mlflow.db").exists() or not _client(outputs).search_experiments(
+        filter_string="name = 'deform'"
+    )
+
+
+@pytest.mark.slow
+def test_default_deform_converges_and_is_tracked(shared_outputs):
+    outputs = shared_outputs / "outputs"
+    proc = _run([], outputs)
+    assert "MLflow run" in proc.stdout and "mlflow ui --backend-store-uri" in proc.stdout
+    client, runs = _runs(outputs, "deform")
+    run = runs[0]
+    assert run.info.status == "FINISHED"
+    m = run.data.metrics
+    assert m["converged"] == 1.0, m
+    assert 1 <= m["steps"] < 100, m
+    assert m["final_rms_m"] <= 0.004 * 0.8 + 1e-12
+    p = run.data.params
+    assert p["task.name"] == "deform" and p["estimator.name"] == "r1"
+    assert p["controller.name"] == "mpc" and p["features.name"] == "pca"
+    history = client.get_metric_history(run.info.run_id, "T3")
+    steps = [h.step for h in history]
+    assert steps == list(range(1, int(m["steps"]) + 1))
+    assert history[-1].value < history[0].value
+    arts = {a.path for a in client.list_artifacts(run.info.run_id)}
+    assert {"config.yaml", ".hydra", "plots"} <= arts
+    hydra_files = {a.path for a in client.list_artifacts(run.info.run_id, ".hydra")}
+    assert ".hydra/config.yaml" in hydra_files and ".hydra/overrides.yaml" in hydra_files
+    assert run.data.tags["rodexp.features_source"] == "fitted"
+    # a local per-step mirror exists in the run folder
+    run_dir = Path(run.data.tags["rodexp.run_dir"])
+    assert (run_dir / "metrics.jsonl").read_text().count('"T3"') == int(m["steps"])
+
+    # a second run neither regenerates nor refits the features
+    _run(["seed=1"], outputs)
+    _, runs = _runs(outputs, "deform")
+    newest = max(runs, key=lambda r: r.info.start_time)
+    assert newest.data.tags["rodexp.features_source"] == "cache"
+    assert newest.data.metrics["converged"] == 1.0
+
+
+@pytest.mark.slow
+def test_multirun_joblib_groups_children_under_one_parent(shared_outputs):
+    outputs = shared_outputs / "outputs"
+    _run(["-m", "seed=0,1,2", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2"], outputs)
+    client, runs = _runs(outputs, "deform")
+    parents = [r for r in runs if r.data.tags.get("rodexp.run_kind") == "sweep"]
+    assert len(parents) == 1
+    parent = parents[0]
+    children = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == parent.info.run_id]
+    assert len(children) == 3
+    assert {r.data.tags["rodexp.job_num"] for r in children} == {"0", "1", "2"}
+    assert all(r.info.status == "FINISHED" for r in children)
+    assert {r.data.params["seed"] for r in children} == {"0", "1", "2"}
+    assert client.get_run(parent.info.run_id).info.status == "FINISHED"
+
+
+def test_failed_run_is_marked_failed_and_keeps_its_data(tmp_path, fixture_site):
+    outputs = tmp_path / "outputs"
+    proc = _run(["task=fixture_fail", "task.fail_after=4"], outputs, check=False,
+                extra_env={"PYTHONPATH": str(fixture_site)})
+    assert proc.returncode != 0
+    assert "fixture task failed on purpose" in proc.stderr
+    client, runs = _runs(outputs, "fixture_fail")
+    assert len(runs) == 1
+    run = runs[0]
+    assert run.info.status == "FAILED"
+    history = client.get_metric_history(run.info.run_id, "T3")
+    assert [h.step for h in history] == [0, 1, 2, 3]
+    arts = {a.path for a in client.list_artifacts(run.info.run_id)}
+    assert "error.txt" in arts and "config.yaml" in arts
+    assert "RuntimeError" in run.data.tags["rodexp.error"]

@@ -1,0 +1,92 @@
+"""Every config in conf/ composes, and every selected plugin instantiates from it."""
+
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+
+from rodexp import cli, registry
+
+CONF = Path(cli.conf_dir())
+GROUPS = ["task", "backend", "centerline", "features", "estimator", "controller"]
+
+
+def _options(group):
+    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+
+
+def _compose(overrides):
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose(config_name="config", overrides=overrides, return_hydra_config=False)
+
+
+def test_conf_dir_is_packaged():
+    assert (CONF / "config.yaml").exists()
+
+
+def test_default_config_composes_and_validates():
+    cfg = _compose([])
+    assert cfg.task.name == "deform" and cfg.backend.name == "sim"
+    assert cfg.features.name == "pca" and cfg.estimator.name == "r1"
+    assert cfg.controller.name == "mpc"
+    validated = cli.validate(cfg)
+    assert set(validated) >= {"task", "backend", "features", "estimator", "controller"}
+
+
+@pytest.mark.parametrize(
+    "group,option", [(g, o) for g in GROUPS for o in _options(g)]
+)
+def test_every_group_option_composes_and_instantiates(group, option):
+    cfg = _compose([f"{group}={option}"])
+    node = cfg[group]
+    assert node.name == option, f"conf/{group}/{option}.yaml must say name: {option}"
+    assert option in registry.available(group)
+    cli.validate(cfg)
+    registry.create_from_config(group, node)
+
+
+def test_every_registered_builtin_has_a_yaml():
+    for group in GROUPS:
+        for name in registry.available(group):
+            if registry.get_spec(group, name).source == "entry-point:rodexp":
+                assert (CONF / group / f"{name}.yaml").exists(), f"conf/{group}/{name}.yaml"
+
+
+def test_yaml_keys_match_schema():
+    """A YAML file may not carry keys its plugin's schema does not know (nor miss none)."""
+    import dataclasses
+
+    for group in GROUPS:
+        for option in _options(group):
+            cfg = _compose([f"{group}={option}"])
+            keys = set(cfg[group].keys()) - {"name"}
+            schema = registry.config_schema(group, option)
+            fields = {f.name for f in dataclasses.fields(schema)} if schema else set()
+            assert keys == fields, f"conf/{group}/{option}.yaml: {keys ^ fields}"
+
+
+@pytest.mark.parametrize("experiment", sorted(p.stem for p in (CONF / "experiment").glob("*.yaml")))
+def test_experiment_presets_compose(experiment):
+    cfg = _compose([f"+experiment={experiment}"])
+    cli.validate(cfg)
+
+
+def test_unknown_key_fails_before_running():
+    cfg = _compose(["+estimator.stpe=0.5"])
+    with pytest.raises(registry.PluginConfigError, match="'stpe'"):
+        cli.validate(cfg)
+
+
+def test_wrong_type_fails_before_running():
+    cfg = _compose(["controller.H=four"])
+    with pytest.raises(registry.PluginConfigError, match="'H'"):
+        cli.validate(cfg)
+
+
+def test_unknown_plugin_name_fails_with_suggestion():
+    from hydra.errors import MissingConfigException
+
+    with pytest.raises(MissingConfigException, match="bfsg"):
+        _compose(["estimator=bfsg"])
