@@ -1,0 +1,4 @@
+name: r1
+step: 1.0
+eps: 1.0e-08
+u_min: 1.0e-12

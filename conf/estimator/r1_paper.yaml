@@ -1,0 +1,1 @@
+name: r1_paper

@@ -1,0 +1,1 @@
+name: sr1_paper

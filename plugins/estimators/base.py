@@ -1,0 +1,79 @@
+"""The stateful shell shared by every estimator plugin: reset, update, J, bookkeeping.
+
+The contract (DESIGN.md): ``reset(J0)``, ``update(u, y) -> J`` (the new estimate, also kept),
+property ``J``. Besides, every estimator counts ``n_updates`` (calls of ``update`` since the
+last reset), ``n_skipped`` (those that left J unchanged because the data were degenerate)
+and keeps ``last_status`` (an :class:`UpdateStatus`, None before the first update).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from rodexp.interfaces import Plugin
+from rodexp.plugins.estimators.updates import UpdateStatus, check_shapes
+
+
+class EstimatorBase(Plugin):
+    """Base of the estimator plugins; subclasses implement ``_step(J, u, y) -> (J, status)``.
+
+    ``paper_literal`` marks the paper-literal forms, which need not reduce the residual.
+    """
+
+    paper_literal: bool = False
+
+    def __init__(self, cfg: Any = None, **params: Any) -> None:
+        super().__init__(cfg, **params)
+        validate = getattr(self.cfg, "validate", None)
+        if callable(validate):
+            validate()
+        self.J_: np.ndarray | None = None
+        self.n_updates = 0
+        self.n_skipped = 0
+        self.last_status: UpdateStatus | None = None
+
+    # -- contract -------------------------------------------------------------------------
+    def reset(self, J0: np.ndarray) -> None:
+        """Start from the estimate ``J0: (p, q)`` (copied); clears the counters."""
+        J0 = np.array(J0, dtype=float, copy=True)
+        if J0.ndim != 2 or 0 in J0.shape:
+            raise ValueError(f"J0 must be a non-empty 2-D array (p, q), got shape {J0.shape}")
+        if not np.all(np.isfinite(J0)):
+            raise ValueError("J0 must be finite, got NaN or inf entries")
+        self.J_ = J0
+        self.n_updates = 0
+        self.n_skipped = 0
+        self.last_status = None
+        self._reset_state(J0)
+
+    def update(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Update with the move ``u: (q,)`` and the feature change ``y: (p,)``; return J (p, q)."""
+        if self.J_ is None:
+            raise RuntimeError(
+                f"{type(self).__name__}.update() called before reset(J0): "
+                "give the estimator an initial Jacobian first"
+            )
+        J, u, y = check_shapes(self.J_, u, y)
+        J_new, status = self._step(J, u, y)
+        self.n_updates += 1
+        if status.skipped:
+            self.n_skipped += 1
+        self.last_status = status
+        self.J_ = np.array(J_new, dtype=float, copy=True)
+        return self.J_.copy()
+
+    @property
+    def J(self) -> np.ndarray:
+        """The current estimate (p, q), a copy; RuntimeError before ``reset``."""
+        if self.J_ is None:
+            raise RuntimeError(f"{type(self).__name__}.J read before reset(J0)")
+        return self.J_.copy()
+
+    # -- for subclasses -------------------------------------------------------------------
+    def _reset_state(self, J0: np.ndarray) -> None:
+        """Reset any state beyond J (e.g. a covariance)."""
+
+    def _step(self, J: np.ndarray, u: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, UpdateStatus]:
+        raise NotImplementedError

@@ -1,0 +1,153 @@
+"""Broyden-class estimators (paper eq. 4-7): R1, SR1, DFP, BFGS and their paper-literal forms.
+
+Thin stateful plugins around the pure rules in :mod:`rodexp.plugins.estimators.updates`,
+whose docstrings give the formulas. Registered as estimators ``r1``, ``sr1``, ``dfp``,
+``bfgs`` (well-defined rectangular secant updates) and ``r1_paper``, ``sr1_paper``,
+``dfp_paper``, ``bfgs_paper`` (eq. 4-7 with pinv as in the authors' MATLAB code).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rodexp.plugins.estimators import updates
+from rodexp.plugins.estimators.base import EstimatorBase
+from rodexp.plugins.estimators.updates import UpdateStatus
+
+__all__ = ["R1", "SR1", "DFP", "BFGS", "R1Paper", "SR1Paper", "DFPPaper", "BFGSPaper"]
+
+FRAMES = ("learned", "polar", "identity")
+
+
+@dataclass
+class SecantConfig:
+    """step: J_new = J + step * dJ, in (0, 1] (1 = exact secant condition J_new u = y).
+    eps: relative threshold of the denominator test |v^T u| <= eps |v| |u| (skip).
+    u_min: moves with |u| < u_min (units of u: m, rad) are skipped.
+    """
+
+    step: float = 1.0
+    eps: float = updates.DEFAULT_EPS
+    u_min: float = updates.DEFAULT_U_MIN
+
+    def validate(self) -> None:
+        if not (0.0 < self.step <= 1.0):
+            raise ValueError(f"step must be in (0, 1], got {self.step}")
+        if not (0.0 <= self.eps < 1.0):
+            raise ValueError(f"eps must be in [0, 1), got {self.eps}")
+        if not (self.u_min >= 0.0):
+            raise ValueError(f"u_min must be >= 0, got {self.u_min}")
+
+
+@dataclass
+class QuasiNewtonConfig(SecantConfig):
+    """frame: the identification Q of feature and DOF space (``updates`` module docstring):
+    ``learned`` (default): Q = polar factor of a companion R1 estimate fed the same data;
+    ``polar``: Q = polar factor of the current J (textbook for SPD J, but the frame never
+    moves: cannot learn a Jacobian whose frame differs from J0's); ``identity``: Q = I
+    (p = q only; the literal textbook formulas, which keep a symmetric J symmetric).
+    """
+
+    frame: str = "learned"
+
+    def validate(self) -> None:
+        super().validate()
+        if self.frame not in FRAMES:
+            raise ValueError(f"frame must be one of {', '.join(FRAMES)}, got {self.frame!r}")
+
+
+class R1(EstimatorBase):
+    """Broyden's good rank-one update, ``J + step (y - J u) u^T / (u^T u)`` (eq. 4)."""
+
+    Config = SecantConfig
+
+    def _step(self, J, u, y):
+        c = self.cfg
+        return updates.r1(J, u, y, step=c.step, eps=c.eps, u_min=c.u_min, full_output=True)
+
+
+class _QuasiNewton(EstimatorBase):
+    """SR1 / DFP / BFGS in a frame Q; with ``frame='learned'`` the companion R1 estimate is
+    ``A_`` (p, q), started at J0 and updated with every pair before J."""
+
+    Config = QuasiNewtonConfig
+    _rule = staticmethod(updates.sr1)
+
+    def _reset_state(self, J0: np.ndarray) -> None:
+        p, q = J0.shape
+        if self.cfg.frame == "identity" and p != q:
+            raise ValueError(
+                f"frame 'identity' needs a square J (p = q), got p = {p}, q = {q}; "
+                "use frame 'learned' or 'polar'"
+            )
+        self.A_ = J0.copy()
+
+    def _frame(self, J: np.ndarray, u: np.ndarray, y: np.ndarray) -> np.ndarray | None:
+        c = self.cfg
+        if c.frame == "identity":
+            return np.eye(J.shape[0])
+        if c.frame == "polar":
+            return None
+        self.A_ = updates.r1(self.A_, u, y, eps=c.eps, u_min=c.u_min)
+        return updates.polar(self.A_)[0]
+
+    def _step(self, J, u, y):
+        c = self.cfg
+        Q = self._frame(J, u, y)
+        return type(self)._rule(
+            J, u, y, step=c.step, eps=c.eps, u_min=c.u_min, Q=Q, full_output=True
+        )
+
+
+class SR1(_QuasiNewton):
+    """Symmetric rank-one update for rectangular J (eq. 5), see ``updates.sr1``."""
+
+    _rule = staticmethod(updates.sr1)
+
+
+class DFP(_QuasiNewton):
+    """DFP rank-two update for rectangular J (eq. 7), see ``updates.dfp``."""
+
+    _rule = staticmethod(updates.dfp)
+
+
+class BFGS(_QuasiNewton):
+    """BFGS rank-two update for rectangular J (eq. 6), see ``updates.bfgs``."""
+
+    _rule = staticmethod(updates.bfgs)
+
+
+class _Paper(EstimatorBase):
+    """Paper-literal forms take no parameters: the printed formula, pinv for division."""
+
+    paper_literal = True
+    _rule = staticmethod(updates.r1_paper)
+
+    def _step(self, J, u, y) -> tuple[np.ndarray, UpdateStatus]:
+        return type(self)._rule(J, u, y, full_output=True)
+
+
+class R1Paper(_Paper):
+    """Paper eq. 4 as coded by the authors (equals R1), see ``updates.r1_paper``."""
+
+    _rule = staticmethod(updates.r1_paper)
+
+
+class SR1Paper(_Paper):
+    """Paper eq. 5 with pinv (numerically R1), see ``updates.sr1_paper``."""
+
+    _rule = staticmethod(updates.sr1_paper)
+
+
+class DFPPaper(_Paper):
+    """Paper eq. 7 with pinv (violates the secant condition), see ``updates.dfp_paper``."""
+
+    _rule = staticmethod(updates.dfp_paper)
+
+
+class BFGSPaper(_Paper):
+    """Paper eq. 6 with pinv (numerically R1), see ``updates.bfgs_paper``."""
+
+    _rule = staticmethod(updates.bfgs_paper)

@@ -1,0 +1,598 @@
+"""Jacobian update rules as pure functions on NumPy arrays (paper Sec. 3.3, eq. 4-7).
+
+Symbols (``rodexp.interfaces``): ``J: (p, q)`` estimate of the deformation Jacobian,
+``u: (q,)`` motion of the grasped DOFs, ``y: (p,)`` the feature change it caused, and the
+residual ``r = y - J u: (p,)``. Every rule returns a new array and never modifies its inputs.
+
+Rectangular quasi-Newton updates
+--------------------------------
+R1 (Broyden's "good" update) is defined for any ``p x q``. The textbook SR1, DFP and BFGS
+formulas update a *square, self-adjoint* matrix ``B`` with ``B s = y``: they use ``y`` and
+``r`` both as range vectors and as domain covectors (``r y^T``, ``y^T s``), which needs an
+identification of the range ``R^p`` with the domain ``R^q``. The paper prints them for
+``p = 4, q = 2 / 6``, where they are not well-typed (NOTES.md).
+
+rodexp makes the identification explicit with a *frame* ``Q: (p, q)``, a partial isometry
+(``Q Q^T Q = Q``). Every J has a polar decomposition ``J = Q S`` (``Q = U_k V_k^T``,
+``S = V_k diag(sigma) V_k^T`` symmetric PSD, from the thin SVD): in its own frame every matrix
+is "symmetric". For a given frame the rules work on the symmetric core; with ``P_D = Q^T Q``::
+
+    C = Q^T J,  S = P_D (C + C^T) P_D / 2,  J_pre = J + Q (S - C)  (= J if Q^T J = S)
+    mu = geometric mean of the non-zero singular values of S (1 if S = 0)
+    S_c = S + mu (I - P_D)                                    (completed core, q x q)
+    c = Q^T y + mu (I - P_D) u         ("y seen in the domain"; c = S_c u when y = J_pre u)
+    r = y - J_pre u,  r_c = Q^T r = c - S_c u,  r_perp = (I - Q Q^T) r
+
+and the textbook update of the core ``S_c`` with the pair ``(u, c)`` gives ``dS``; the part
+of the residual outside range(Q), where there is no symmetry, gets a rank-one least-change
+update. ``J_new = J_pre + Q dS + r_perp v^T / (v^T u)``, so ``J_new u = y`` exactly (``Q``
+kills the completion ``mu (I - P_D)``, which only sets the weight of the domain directions
+the frame does not see). With ``Q = I`` and symmetric J (p = q) ``J_pre = J``, ``S_c = J``,
+``c = y``, ``r_perp = 0``: the rules are *literally* the textbook ones (tested).
+
+The frame matters. With the default ``Q = polar(J)`` the rules reduce to the textbook ones
+for square SPD J, but the frame of the iterates never moves (the symmetric core update keeps
+``polar(J_new) = Q`` while the core stays positive definite), so they cannot learn a
+Jacobian whose polar factor differs from that of J0 -- just as textbook SR1/DFP/BFGS keep a
+symmetric B symmetric forever and cannot learn a nonsymmetric map from B0 = I (tested).
+A deformation Jacobian has no symmetry, so the estimator plugins learn the frame from the
+data: ``Q = polar(A)`` with ``A`` a companion R1 estimate (no structural assumption), which
+converges to the polar factor ``Q_*`` of the true Jacobian; in that frame the true Jacobian
+*is* symmetric (``Q_*^T J_* = S_*``) and each method's structure is valid. ``J_pre``
+re-projects the current estimate onto the (new) frame. See ``broyden.py``.
+
+All four secant updates are homogeneous of degree 0 in the pair ``(u, y)``, so they are
+evaluated on ``(u / |u|, y / |u|)``: no overflow for huge inputs and thresholds that do not
+depend on units.
+
+Degenerate data (guards)
+------------------------
+A rule returns ``J`` unchanged (the same object) and, with ``full_output=True``, a status:
+
+* ``|u| < u_min`` (or ``u`` not finite) -> ``skipped_small_u``: no information in the move;
+* the denominator ``v^T u`` is small, ``|v^T u| <= eps |v| |u|`` (Nocedal & Wright, eq. 6.26,
+  r = 1e-8, for SR1; the same relative test for every rank-one denominator) ->
+  ``skipped_degenerate``;
+* any non-finite intermediate or result -> ``skipped_nonfinite``;
+* ``r = 0`` (to rounding) -> ``exact``: the secant condition already holds, nothing changes
+  (for SR1/DFP/BFGS in a given frame: nothing beyond the re-projection ``J_pre``).
+
+No rule ever returns NaN or inf for finite ``J``.
+
+Step factor: ``J_new = J_pre + step * dJ`` (``J_pre = J`` for R1 and in the default frame),
+so ``J_new u - y = (1 - step)(J_pre u - y)``: a documented relaxation of the secant
+condition for ``0 < step < 1``.
+
+Paper-literal forms
+-------------------
+``r1_paper``, ``sr1_paper``, ``dfp_paper``, ``bfgs_paper`` are the printed eq. 4-7 with each
+matrix division written as ``pinv`` of the outer product, as in the authors' MATLAB code.
+Since ``pinv(a b^T) = b a^T / (|a|^2 |b|^2)``, SR1 and BFGS written that way equal R1, and DFP
+does not satisfy the secant condition (NOTES.md; the tests show both).
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+import numpy as np
+
+__all__ = [
+    "UpdateStatus",
+    "check_shapes",
+    "polar",
+    "r1",
+    "sr1",
+    "dfp",
+    "bfgs",
+    "r1_paper",
+    "sr1_paper",
+    "dfp_paper",
+    "bfgs_paper",
+    "rls",
+    "textbook_sr1",
+    "textbook_dfp",
+    "textbook_bfgs",
+    "DEFAULT_EPS",
+    "DEFAULT_U_MIN",
+]
+
+DEFAULT_EPS = 1e-8
+"""Relative threshold of the denominator tests (Nocedal & Wright, Numerical Optimization,
+2nd ed., eq. 6.26)."""
+
+DEFAULT_U_MIN = 1e-12
+"""Moves shorter than this (in the units of ``u``: metres / radians) carry no information."""
+
+_EPS_MACH = float(np.finfo(float).eps)
+
+
+class UpdateStatus(StrEnum):
+    """What an update did. ``skipped`` statuses leave ``J`` unchanged."""
+
+    UPDATED = "updated"
+    EXACT = "exact"
+    SMALL_U = "skipped_small_u"
+    DEGENERATE = "skipped_degenerate"
+    NONFINITE = "skipped_nonfinite"
+
+    @property
+    def skipped(self) -> bool:
+        return self.value.startswith("skipped")
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def check_shapes(J: np.ndarray, u: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Return ``J, u, y`` as float arrays, or raise ValueError saying which shape is wrong."""
+    J = np.asarray(J, dtype=float)
+    if J.ndim != 2:
+        raise ValueError(f"J must be a 2-D array (p, q), got shape {J.shape}")
+    if not np.all(np.isfinite(J)):
+        raise ValueError("J must be finite, got NaN or inf entries")
+    p, q = J.shape
+    u = np.asarray(u, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if u.shape != (q,):
+        raise ValueError(f"u must have shape (q,) = ({q},), got {u.shape}")
+    if y.shape != (p,):
+        raise ValueError(f"y must have shape (p,) = ({p},), got {y.shape}")
+    return J, u, y
+
+
+def _norm(v: np.ndarray) -> float:
+    """Euclidean norm without overflow or underflow of the squares."""
+    m = float(np.max(np.abs(v))) if v.size else 0.0
+    if m == 0.0 or not np.isfinite(m):
+        return m
+    return m * float(np.linalg.norm(v / m))
+
+
+def _result(J, J_new, status, full_output):
+    if status is UpdateStatus.UPDATED and not np.all(np.isfinite(J_new)):
+        J_new, status = J, UpdateStatus.NONFINITE
+    return (J_new, status) if full_output else J_new
+
+
+def _check_step(step: float) -> None:
+    if not (0.0 < step <= 1.0):
+        raise ValueError(f"step must be in (0, 1], got {step}")
+
+
+def _normalised(J, u, y, u_min):
+    """``(u/|u|, y/|u|, r)`` or a skip status; see the module docstring."""
+    un = _norm(u)
+    if not np.isfinite(un) or not np.all(np.isfinite(y)):
+        return None, UpdateStatus.NONFINITE
+    if un < u_min or un == 0.0:
+        return None, UpdateStatus.SMALL_U
+    with np.errstate(over="ignore", invalid="ignore"):
+        uh = u / un
+        yh = y / un
+        Ju = J @ uh
+        r = yh - Ju
+    if not (np.all(np.isfinite(yh)) and np.all(np.isfinite(r))):
+        return None, UpdateStatus.NONFINITE
+    if _norm(r) <= 4.0 * _EPS_MACH * (_norm(yh) + _norm(Ju)):
+        return None, UpdateStatus.EXACT
+    return (uh, yh, r), UpdateStatus.UPDATED
+
+
+def polar(J: np.ndarray, rtol: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Polar decomposition ``J = Q S`` of a (p, q) matrix.
+
+    Q: (p, q) partial isometry ``U_k V_k^T``, the nearest one to ``J`` in the Frobenius norm
+    (orthogonal Procrustes); S: (q, q) symmetric PSD ``V_k diag(sigma_k) V_k^T``. Singular
+    values ``<= rtol * sigma_max`` (default ``max(p, q) * eps``, as ``matrix_rank``) count as
+    zero, so ``J = 0`` gives ``Q = 0, S = 0``. For square SPD ``J``: ``Q = I``, ``S = J``.
+    """
+    J = np.asarray(J, dtype=float)
+    p, q = J.shape
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    if rtol is None:
+        rtol = max(p, q) * _EPS_MACH
+    k = int(np.sum(s > rtol * s[0])) if s.size and s[0] > 0 else 0
+    Uk, sk, Vk = U[:, :k], s[:k], Vt[:k].T
+    return Uk @ Vk.T, (Vk * sk) @ Vk.T
+
+
+def _identification(J: np.ndarray, Q: np.ndarray | None):
+    p, q = J.shape
+    if Q is None:
+        Q, _ = polar(J)
+        return Q, Q.T @ J
+    Q = np.asarray(Q, dtype=float)
+    if Q.shape != (p, q):
+        raise ValueError(f"Q must have shape (p, q) = ({p}, {q}), got {Q.shape}")
+    if not (np.all(np.isfinite(Q)) and np.allclose(Q @ Q.T @ Q, Q, rtol=0.0, atol=1e-8)):
+        raise ValueError("Q must be a finite partial isometry (Q Q^T Q = Q), e.g. polar(A)[0]")
+    return Q, Q.T @ J
+
+
+# ----------------------------------------------------------------------------- R1
+
+
+def r1(
+    J: np.ndarray,
+    u: np.ndarray,
+    y: np.ndarray,
+    *,
+    step: float = 1.0,
+    eps: float = DEFAULT_EPS,
+    u_min: float = DEFAULT_U_MIN,
+    full_output: bool = False,
+):
+    """Broyden's "good" rank-one update (paper eq. 4; Broyden 1965).
+
+        J_new = J + step * (y - J u) u^T / (u^T u)
+
+    Shapes: J (p, q), u (q,), y (p,) -> J_new (p, q); any p, q. It is the least change of J
+    in the Frobenius norm subject to ``J_new u = y`` (Dennis & Schnabel 1983, Sec. 8.1). The
+    denominator ``u^T u`` only vanishes with ``u``, so the guards are ``|u| < u_min`` and
+    non-finite data. ``full_output=True`` returns ``(J_new, UpdateStatus)``.
+    """
+    _check_step(step)
+    J, u, y = check_shapes(J, u, y)
+    data, status = _normalised(J, u, y, u_min)
+    if data is None:
+        return _result(J, J, status, full_output)
+    uh, _, r = data
+    with np.errstate(over="ignore", invalid="ignore"):
+        J_new = J + step * np.outer(r, uh)
+    return _result(J, J_new, status, full_output)
+
+
+# ----------------------------------------------------------------------------- SR1, DFP, BFGS
+
+
+def _quasi_newton(kind, J, u, y, step, eps, u_min, Q, full_output):
+    """Shared body of ``sr1``, ``dfp``, ``bfgs``; see the module docstring."""
+    _check_step(step)
+    J, u, y = check_shapes(J, u, y)
+    Q, C = _identification(J, Q)
+    data, status = _normalised(J, u, y, u_min)
+    if data is None:
+        return _result(J, J, status, full_output)
+    uh, yh, _ = data
+    q = J.shape[1]
+    with np.errstate(all="ignore"):
+        P_D = Q.T @ Q
+        S = P_D @ (0.5 * (C + C.T)) @ P_D
+        J_pre = J + Q @ (S - C)  # = Q S + (I - Q Q^T) J; = J when Q^T J = S
+        r = yh - J_pre @ uh
+        sv = np.linalg.svd(S, compute_uv=False) if np.all(np.isfinite(S)) else np.array([np.inf])
+        sv = sv[sv > q * _EPS_MACH * sv[0]] if sv[0] > 0 else sv[:0]
+        mu = float(np.exp(np.mean(np.log(sv)))) if sv.size else 1.0  # typical gain of S
+        u_perp = uh - P_D @ uh
+        S_c = S + mu * (np.eye(q) - P_D)  # completed core (q, q)
+        c = Q.T @ yh + mu * u_perp  # "y seen in the domain"; = S_c u when y = J_pre u
+        r_perp = r - Q @ (Q.T @ r)  # the residual outside range(Q)
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(c)) and np.isfinite(mu)):
+        return _result(J, J, UpdateStatus.NONFINITE, full_output)
+    if _norm(r) <= 4.0 * _EPS_MACH * (_norm(yh) + _norm(J_pre @ uh)):
+        return _result(J, J_pre, UpdateStatus.EXACT, full_output)
+    with np.errstate(all="ignore"):
+        dS = _core_update(kind, S_c, uh, c, eps)
+        if dS is None:
+            return _result(J, J, UpdateStatus.DEGENERATE, full_output)
+        if kind == "sr1":
+            v = uh  # outside range(Q) there is no symmetry: Broyden's least change
+        else:
+            v = c  # the least change in the method's weighted norm, M u = c
+        vu = float(v @ uh)
+        if not abs(vu) > eps * _norm(v):
+            return _result(J, J, UpdateStatus.DEGENERATE, full_output)
+        J_new = J_pre + step * (Q @ dS + np.outer(r_perp, v / vu))
+    return _result(J, J_new, status, full_output)
+
+
+def _core_update(kind, A, s, ya, eps):
+    """Textbook update ``dA`` of the symmetric core ``A (k, k)`` with the pair ``(s, ya)``,
+    or None when a denominator fails its test (skip). Zero when ``A s = ya``."""
+    rr = ya - A @ s
+    if not np.any(rr):
+        return np.zeros_like(A)
+    ns = _norm(s)
+    if kind == "sr1":
+        den = float(rr @ s)
+        if not abs(den) > eps * _norm(rr) * ns:
+            return None
+        return np.outer(rr, rr / den)
+    den = float(ya @ s)
+    if not abs(den) > eps * _norm(ya) * ns:
+        return None
+    cd = ya / den
+    if kind == "dfp":
+        return np.outer(rr, cd) + np.outer(ya, rr / den) - float(rr @ s) * np.outer(cd, cd)
+    As = A @ s
+    dA = np.outer(ya, cd)
+    if np.any(As):
+        sAs = float(s @ As)
+        if not abs(sAs) > eps * _norm(As) * ns:
+            return None
+        dA = dA - np.outer(As, As / sAs)
+    return dA
+
+
+def sr1(
+    J: np.ndarray,
+    u: np.ndarray,
+    y: np.ndarray,
+    *,
+    step: float = 1.0,
+    eps: float = DEFAULT_EPS,
+    u_min: float = DEFAULT_U_MIN,
+    Q: np.ndarray | None = None,
+    full_output: bool = False,
+):
+    """Symmetric rank-one update (paper eq. 5) for a rectangular J in the frame Q.
+
+    Shapes: J (p, q), u (q,), y (p,), Q (p, q) partial isometry (default: polar factor of
+    J) -> J_new (p, q). With the notation of the module docstring (S, S_c, c, r_c = Q^T r,
+    r_perp = (I - Q Q^T) r)::
+
+        J_new = J_pre + step * ( Q r_c r_c^T / (r_c^T u) + r_perp u^T / (u^T u) )
+
+    Textbook SR1 (Nocedal & Wright eq. 6.24), ``B + r r^T / (r^T s)``, is the only symmetric
+    rank-one secant update of a self-adjoint B. Here it is applied to the symmetric core
+    ``S_c`` in the frame Q with the pair ``(u, c)``, ``c = Q^T y + mu (I - Q^T Q) u``; the
+    part of the residual outside range(Q), where no symmetry exists, gets Broyden's least
+    change ``r_perp u^T / (u^T u)`` (SR1 is "R1 made symmetric where symmetry means
+    something"). With ``Q = I`` and symmetric J (p = q) this is exactly textbook SR1.
+    Skip rule (Nocedal & Wright eq. 6.26): ``|r_c^T u| <= eps |r_c| |u|``.
+    """
+    return _quasi_newton("sr1", J, u, y, step, eps, u_min, Q, full_output)
+
+
+def dfp(
+    J: np.ndarray,
+    u: np.ndarray,
+    y: np.ndarray,
+    *,
+    step: float = 1.0,
+    eps: float = DEFAULT_EPS,
+    u_min: float = DEFAULT_U_MIN,
+    Q: np.ndarray | None = None,
+    full_output: bool = False,
+):
+    """Davidon-Fletcher-Powell rank-two update (paper eq. 7) for a rectangular J in frame Q.
+
+    Shapes: J (p, q), u (q,), y (p,), Q (p, q) (default: polar factor of J) -> (p, q)::
+
+        dS = (r_c c^T + c r_c^T) / (c^T u) - (r_c^T u) c c^T / (c^T u)^2
+        J_new = J_pre + step * ( Q dS + r_perp c^T / (c^T u) )
+
+    Textbook DFP (Nocedal & Wright eq. 6.13) is, in residual form,
+    ``B + (r y^T + y r^T)/(y^T s) - (r^T s) y y^T/(y^T s)^2``: the least change of a
+    symmetric B in the norm ``|W^-T (B' - B) W^-1|_F`` with ``W^T W s = y`` (Dennis & Moré
+    1977, Sec. 7; Dennis & Schnabel 1983, Sec. 9.2), i.e. the Powell symmetrisation of
+    ``B + r y^T / (y^T s)``. Here ``dS`` is exactly that update of the core ``S_c`` with
+    the pair ``(u, c)``. Outside range(Q) there is no symmetry constraint, and the least
+    change in the same weighted norm is the rank-one ``r_perp (M u)^T / (u^T M u)`` with
+    ``M u = c`` (Dennis & Schnabel 1983, Sec. 8.1). With ``Q = I`` and symmetric J this is
+    exactly textbook DFP. Skip rule: ``|c^T u| <= eps |c| |u|`` (the sign of the curvature
+    ``c^T u`` is not enforced).
+    """
+    return _quasi_newton("dfp", J, u, y, step, eps, u_min, Q, full_output)
+
+
+def bfgs(
+    J: np.ndarray,
+    u: np.ndarray,
+    y: np.ndarray,
+    *,
+    step: float = 1.0,
+    eps: float = DEFAULT_EPS,
+    u_min: float = DEFAULT_U_MIN,
+    Q: np.ndarray | None = None,
+    full_output: bool = False,
+):
+    """Broyden-Fletcher-Goldfarb-Shanno rank-two update (paper eq. 6) for rectangular J.
+
+    Shapes: J (p, q), u (q,), y (p,), Q (p, q) (default: polar factor of J) -> (p, q)::
+
+        dS = - (S_c u)(S_c u)^T / (u^T S_c u) + c c^T / (c^T u)
+        J_new = J_pre + step * ( Q dS + r_perp c^T / (c^T u) )
+
+    Textbook BFGS (Nocedal & Wright eq. 6.19), ``B - B s s^T B / (s^T B s) + y y^T / (y^T s)``,
+    is DFP's least-change update applied to the inverse (Dennis & Moré 1977). ``dS`` is
+    exactly textbook BFGS of the core ``S_c`` with the pair ``(u, c)``; outside range(Q) the
+    same weighted least change as DFP. With ``Q = I`` and symmetric J this is exactly
+    textbook BFGS. Skip rules: ``|c^T u| <= eps |c| |u|`` and
+    ``|u^T S_c u| <= eps |S_c u| |u|`` (the term is dropped when ``S_c u = 0``).
+    """
+    return _quasi_newton("bfgs", J, u, y, step, eps, u_min, Q, full_output)
+
+
+# ----------------------------------------------------------------------------- textbook
+
+
+def _square(B, s, y):
+    B, s, y = check_shapes(B, s, y)
+    if B.shape[0] != B.shape[1]:
+        raise ValueError(f"textbook forms need a square B, got shape {B.shape}")
+    return B, s, y
+
+
+def textbook_sr1(B: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Textbook SR1, ``B + (y - Bs)(y - Bs)^T / ((y - Bs)^T s)`` (N&W eq. 6.24). B (n, n).
+
+    Reference for tests only: no guards.
+    """
+    B, s, y = _square(B, s, y)
+    r = y - B @ s
+    return B + np.outer(r, r) / (r @ s)
+
+
+def textbook_dfp(B: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Textbook DFP, ``(I - g y s^T) B (I - g s y^T) + g y y^T``, ``g = 1/(y^T s)`` (N&W 6.13).
+
+    Reference for tests only: no guards.
+    """
+    B, s, y = _square(B, s, y)
+    g = 1.0 / (y @ s)
+    n = B.shape[0]
+    L = np.eye(n) - g * np.outer(y, s)
+    return L @ B @ L.T + g * np.outer(y, y)
+
+
+def textbook_bfgs(B: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Textbook BFGS, ``B - B s s^T B / (s^T B s) + y y^T / (y^T s)`` (N&W eq. 6.19).
+
+    Reference for tests only: no guards.
+    """
+    B, s, y = _square(B, s, y)
+    Bs = B @ s
+    return B - np.outer(Bs, Bs) / (s @ Bs) + np.outer(y, y) / (y @ s)
+
+
+# ----------------------------------------------------------------------------- paper
+
+
+def _paper(J, u, y, compute, full_output):
+    J, u, y = check_shapes(J, u, y)
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(y))):
+        return _result(J, J, UpdateStatus.NONFINITE, full_output)
+    with np.errstate(all="ignore"):
+        try:
+            J_new = compute(J, u, y)
+        except np.linalg.LinAlgError:
+            return _result(J, J, UpdateStatus.NONFINITE, full_output)
+    return _result(J, J_new, UpdateStatus.UPDATED, full_output)
+
+
+def _pinv(A: np.ndarray) -> np.ndarray:
+    """MATLAB's ``pinv``: tolerance ``max(size(A)) * eps(norm(A))``."""
+    A = np.atleast_2d(A)
+    return np.linalg.pinv(A, rcond=max(A.shape) * _EPS_MACH)
+
+
+def r1_paper(J: np.ndarray, u: np.ndarray, y: np.ndarray, *, full_output: bool = False):
+    """Paper eq. 4 as in the authors' code: ``J + (y - J u) u^T pinv(u^T u)``.
+
+    J (p, q), u (q,), y (p,). Equal to ``r1`` for ``u != 0``; ``u = 0`` gives ``pinv(0) = 0``
+    and J unchanged. No thresholds.
+    """
+
+    def f(J, u, y):
+        r = y - J @ u
+        return J + np.outer(r, u) * _pinv(u @ u)[0, 0]
+
+    return _paper(J, u, y, f, full_output)
+
+
+def sr1_paper(J: np.ndarray, u: np.ndarray, y: np.ndarray, *, full_output: bool = False):
+    """Paper eq. 5 as in the authors' code: ``J + r r^T pinv(u r^T)``, r = y - J u.
+
+    J (p, q), u (q,), y (p,); ``r r^T`` is (p, p), ``pinv(u r^T)`` (p, q). Because
+    ``pinv(u r^T) = r u^T / (|u|^2 |r|^2)`` this equals R1: ``J + r u^T / |u|^2``.
+    """
+
+    def f(J, u, y):
+        r = y - J @ u
+        return J + np.outer(r, r) @ _pinv(np.outer(u, r))
+
+    return _paper(J, u, y, f, full_output)
+
+
+def dfp_paper(J: np.ndarray, u: np.ndarray, y: np.ndarray, *, full_output: bool = False):
+    """Paper eq. 7 as in the authors' code, r = y - J u::
+
+        J + (r y^T + y r^T) pinv(u y^T) - (y^T y) / norm(u y^T) * r u^T
+
+    J (p, q), u (q,), y (p,); ``norm`` is the matrix 2-norm (MATLAB's ``norm``), ``|u||y|``.
+    Expanding the pinv: ``J + r u^T/|u|^2 + (r.y) y u^T/(|u|^2 |y|^2) - (|y|/|u|) r u^T``,
+    which does NOT satisfy ``J_new u = y``. ``u y^T = 0`` gives 0/0 in the last term: then
+    the update is skipped (``skipped_nonfinite``).
+    """
+
+    def f(J, u, y):
+        r = y - J @ u
+        uyT = np.outer(u, y)
+        first = (np.outer(r, y) + np.outer(y, r)) @ _pinv(uyT)
+        return J + first - (y @ y) / np.linalg.norm(uyT, 2) * np.outer(r, u)
+
+    return _paper(J, u, y, f, full_output)
+
+
+def bfgs_paper(J: np.ndarray, u: np.ndarray, y: np.ndarray, *, full_output: bool = False):
+    """Paper eq. 6 as in the authors' code::
+
+        J - (J u u^T J^T) pinv(u u^T J^T) + (y y^T) pinv(u y^T)
+
+    J (p, q), u (q,), y (p,). Both pinv terms collapse (``pinv(a b^T) = b a^T/(|a|^2|b|^2)``)
+    to ``-J u u^T/|u|^2 + y u^T/|u|^2``: this equals R1.
+    """
+
+    def f(J, u, y):
+        Ju = J @ u
+        return (
+            J - np.outer(Ju, Ju) @ _pinv(np.outer(u, Ju)) + np.outer(y, y) @ _pinv(np.outer(u, y))
+        )
+
+    return _paper(J, u, y, f, full_output)
+
+
+# ----------------------------------------------------------------------------- RLS
+
+
+def rls(
+    J: np.ndarray,
+    P: np.ndarray,
+    u: np.ndarray,
+    y: np.ndarray,
+    *,
+    forgetting: float = 0.99,
+    p_min: float = 0.0,
+    p_max: float = 1e9,
+    u_min: float = DEFAULT_U_MIN,
+    full_output: bool = False,
+):
+    """Recursive least squares with exponential forgetting, all rows of J at once.
+
+        k = P u / (lambda + u^T P u)                  (gain, (q,))
+        J_new = J + (y - J u) k^T
+        P_new = clip((P - k (P u)^T) / lambda, [p_min, p_max])
+
+    Shapes: J (p, q), P (q, q) SPD covariance, u (q,), y (p,) -> ``(J_new, P_new)``.
+    J_new minimises ``sum_i lambda^(k-i) |y_i - J u_i|^2`` (+ the prior ``P_0 = delta I``)
+    (Ljung & Söderström 1983; Åström & Wittenmark, Adaptive Control, Sec. 2.2). The secant
+    condition holds only in the limit: ``y - J_new u = lambda / (lambda + u^T P u) (y - J u)``
+    exactly, so the residual never grows.
+
+    Wind-up: with ``lambda < 1`` and moves that do not excite every direction, P grows like
+    ``lambda^-k`` in the unexcited ones. After each update P is symmetrised and its
+    eigenvalues are clipped to ``[p_min, p_max]`` (bounded-covariance RLS); moves with
+    ``|u| < u_min`` are skipped without forgetting. Non-finite intermediates skip the update.
+    ``full_output=True`` returns ``(J_new, P_new, UpdateStatus)``.
+    """
+    if not (0.0 < forgetting <= 1.0):
+        raise ValueError(f"forgetting must be in (0, 1], got {forgetting}")
+    J, u, y = check_shapes(J, u, y)
+    q = J.shape[1]
+    P = np.asarray(P, dtype=float)
+    if P.shape != (q, q):
+        raise ValueError(f"P must have shape (q, q) = ({q}, {q}), got {P.shape}")
+
+    def out(Jn, Pn, status):
+        return (Jn, Pn, status) if full_output else (Jn, Pn)
+
+    un = _norm(u)
+    if not (np.isfinite(un) and np.all(np.isfinite(y))):
+        return out(J, P, UpdateStatus.NONFINITE)
+    if un < u_min or un == 0.0:
+        return out(J, P, UpdateStatus.SMALL_U)
+    with np.errstate(all="ignore"):
+        r = y - J @ u
+        Pu = P @ u
+        den = forgetting + float(u @ Pu)
+        k = Pu / den
+        J_new = J + np.outer(r, k)
+        P_new = (P - np.outer(k, Pu)) / forgetting
+        P_new = 0.5 * (P_new + P_new.T)
+    if not (np.isfinite(den) and np.all(np.isfinite(J_new)) and np.all(np.isfinite(P_new))):
+        return out(J, P, UpdateStatus.NONFINITE)
+    w, V = np.linalg.eigh(P_new)
+    P_new = (V * np.clip(w, p_min, p_max)) @ V.T
+    return out(J_new, P_new, UpdateStatus.UPDATED)
