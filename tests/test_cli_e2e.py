@@ -35,25 +35,22 @@ def _runs(outputs, experiment):
     return client, client.search_runs([exp.experiment_id])
 
 
-def test_list_shows_registered_plugins(tmp_path):
-    out = _run(["--list"], tmp_path / "outputs").stdout
+def test_list_shows_registered_plugins(outputs):
+    out = _run(["--list"], outputs).stdout
     for word in ("backend:", "sim", "estimator:", "r1", "bfgs", "controller:", "mpc", "task:"):
         assert word in out
 
 
-def test_config_error_fails_before_any_run(tmp_path):
-    outputs = tmp_path / "outputs"
+def test_config_error_fails_before_any_run(outputs):
     proc = _run(["estimator=r1", "+estimator.stpe=2"], outputs, check=False)
     assert proc.returncode != 0
     assert "'stpe'" in proc.stderr and "allowed:" in proc.stderr
-    assert not (outputs / "mlflow.db").exists() or not _client(outputs).search_experiments(
-        filter_string="name = 'deform'"
-    )
+    assert not _client(outputs).search_experiments(filter_string="name = 'deform'")
 
 
 @pytest.mark.slow
 def test_default_deform_converges_and_is_tracked(shared_outputs):
-    outputs = shared_outputs / "outputs"
+    outputs = shared_outputs
     proc = _run([], outputs)
     assert "MLflow run" in proc.stdout and "mlflow ui --backend-store-uri" in proc.stdout
     client, runs = _runs(outputs, "deform")
@@ -89,7 +86,7 @@ def test_default_deform_converges_and_is_tracked(shared_outputs):
 
 @pytest.mark.slow
 def test_multirun_joblib_groups_children_under_one_parent(shared_outputs):
-    outputs = shared_outputs / "outputs"
+    outputs = shared_outputs
     _run(["-m", "seed=0,1,2", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2"], outputs)
     client, runs = _runs(outputs, "deform")
     parents = [r for r in runs if r.data.tags.get("rodexp.run_kind") == "sweep"]
@@ -103,8 +100,7 @@ def test_multirun_joblib_groups_children_under_one_parent(shared_outputs):
     assert client.get_run(parent.info.run_id).info.status == "FINISHED"
 
 
-def test_failed_run_is_marked_failed_and_keeps_its_data(tmp_path, fixture_site):
-    outputs = tmp_path / "outputs"
+def test_failed_run_is_marked_failed_and_keeps_its_data(outputs, fixture_site):
     proc = _run(["task=fixture_fail", "task.fail_after=4"], outputs, check=False,
                 extra_env={"PYTHONPATH": str(fixture_site)})
     assert proc.returncode != 0

@@ -15,7 +15,10 @@ jacobian_init:
   amplitude_rad: 0.03
   return_to_start: true
   seed: 0
-fit_samples: 3000             # centerlines from random motions to fit the features (cached)
-fit_seed: 12345
-features_model: ""            # path to a saved features model; empty: fit (or use the cache)
+fit:                          # how the features are fitted (cached under outputs/cache)
+  samples: 3000               # centerlines from random gripper motions
+  seed: 12345
+  max_linear_step_m: 0.01     # step between recorded shapes
+  max_angular_step_rad: 0.1
+  model: ""                   # path to a saved features model; empty: fit (or use the cache)
 plots: true

@@ -10,7 +10,7 @@ estimator and controller until the RMS point error is at most ``tol_rel`` x rod 
 The targets depend only on ``target_seed`` and the backend config, so every job of a sweep
 over estimators or controllers works on identical targets.
 
-The feature extractor is fitted on centerlines from random gripper motions (``fit_samples``
+The feature extractor is fitted on centerlines from random gripper motions (``fit.samples``
 shapes) and cached under ``outputs/cache/features/<hash>``, keyed by the backend config,
 the features config and the sampling settings, so a second run neither regenerates nor
 refits.
@@ -24,22 +24,14 @@ target, with step numbers); per target ``target_steps``, ``target_final_T3``,
 
 from __future__ import annotations
 
-import hashlib
-import json
-import os
-import shutil
-import tempfile
-import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from rodexp import loop, metrics
 from rodexp.interfaces import Plugin
-
-CACHE_VERSION = 1
+from rodexp.plugins.tasks.common import FitSettings, fitted_features
 
 
 @dataclass
@@ -53,9 +45,7 @@ class DeformConfig:
     max_angular_step_rad: float = 0.1
     saturation: str = "scale"
     jacobian_init: loop.JacobianInit = field(default_factory=loop.JacobianInit)
-    fit_samples: int = 3000
-    fit_seed: int = 12345
-    features_model: str = ""
+    fit: FitSettings = field(default_factory=FitSettings)
     plots: bool = True
 
     def validate(self) -> None:
@@ -68,95 +58,6 @@ class DeformConfig:
         if self.saturation not in ("scale", "clip"):
             raise ValueError(f"saturation {self.saturation!r} not in ('scale', 'clip')")
         self.jacobian_init.validate()
-
-
-def _plain_cfg(node: Any) -> Any:
-    from omegaconf import OmegaConf
-
-    try:
-        return OmegaConf.to_container(node, resolve=True)
-    except ValueError:
-        return node
-
-
-def random_motion_centerlines(
-    backend: Any, n: int, rng: np.random.Generator, max_step_m: float, max_step_rad: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Centerlines along a random motion through the workspace: random feasible targets
-    (``backend.sample_r``) reached quasi-statically in steps of at most the given sizes,
-    every intermediate shape recorded. Returns (C (n, N, 2), R (n, q))."""
-    obs = backend.reset()
-    is_ang = np.asarray(backend.dof_is_angular, dtype=bool)
-    limits = np.where(is_ang, max_step_rad, max_step_m)
-    C, R = [], []
-    r = np.asarray(obs.r, dtype=float)
-    while len(C) < n:
-        target = np.asarray(backend.sample_r(rng), dtype=float)
-        delta = target - r
-        n_sub = max(1, int(np.ceil(np.max(np.abs(delta) / limits))))
-        for _ in range(n_sub):
-            obs = backend.apply(delta / n_sub)
-            C.append(np.asarray(obs.centerline, dtype=float))
-            R.append(np.asarray(obs.r, dtype=float))
-            if len(C) >= n:
-                break
-        r = np.asarray(obs.r, dtype=float)
-    return np.array(C), np.array(R)
-
-
-def _cache_key(cfg: Any, task_cfg: DeformConfig) -> str:
-    payload = {
-        "version": CACHE_VERSION,
-        "backend": _plain_cfg(cfg.backend),
-        "features": _plain_cfg(cfg.features),
-        "fit_samples": task_cfg.fit_samples,
-        "fit_seed": task_cfg.fit_seed,
-        "max_linear_step_m": task_cfg.max_linear_step_m,
-        "max_angular_step_rad": task_cfg.max_angular_step_rad,
-    }
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def fitted_features(ctx: Any, task_cfg: DeformConfig) -> tuple[Any, dict]:
-    """The features plugin of this run, fitted: loaded from ``features_model``, from the
-    cache, or fitted on fresh random-motion centerlines and cached (atomically)."""
-    features = ctx.create("features")
-    cls = type(features)
-    if task_cfg.features_model:
-        return cls.load(task_cfg.features_model), {"features_source": "file"}
-    key = _cache_key(ctx.cfg, task_cfg)
-    cache = Path(ctx.cache_dir) / "features" / key
-    meta_path = cache / "meta.json"
-    if meta_path.exists():
-        meta = json.loads(meta_path.read_text())
-        return cls.load(cache / meta["model_file"]), {"features_source": "cache", "key": key}
-    t0 = time.perf_counter()
-    backend = ctx.create("backend")
-    try:
-        C, _ = random_motion_centerlines(
-            backend,
-            task_cfg.fit_samples,
-            np.random.default_rng(task_cfg.fit_seed),
-            task_cfg.max_linear_step_m,
-            task_cfg.max_angular_step_rad,
-        )
-    finally:
-        backend.close()
-    gen_s = time.perf_counter() - t0
-    features.fit(C.reshape(len(C), -1))
-    fit_s = time.perf_counter() - t0 - gen_s
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=cache.parent))
-    model_path = Path(features.save(tmp / "model"))
-    (tmp / "meta.json").write_text(
-        json.dumps({"model_file": model_path.name, "key": key, "n": len(C),
-                    "features": _plain_cfg(ctx.cfg.features)})
-    )
-    try:
-        os.rename(tmp, cache)  # atomic: a parallel job that lost the race keeps its own copy
-    except OSError:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return features, {"features_source": "fitted", "key": key, "gen_s": gen_s, "fit_s": fit_s}
 
 
 def make_target(backend: Any, rng: np.random.Generator, obs0: Any, min_change: float,
@@ -185,7 +86,7 @@ class DeformTask(Plugin):
 
     def run(self, ctx: Any) -> dict[str, float]:
         tc: DeformConfig = self.cfg
-        features, finfo = fitted_features(ctx, tc)
+        features, finfo = fitted_features(ctx, tc.fit)
         ctx.set_tag("rodexp.features_source", finfo["features_source"])
         for k in ("gen_s", "fit_s"):
             if k in finfo:
