@@ -11,8 +11,6 @@ defaults:
   - controller: mpc
   - experiment: null
   - _self_
-  - override hydra/job_logging: none
-  - override hydra/hydra_logging: none
 
 seed: 0
 

@@ -23,7 +23,12 @@ from typing import Any
 import numpy as np
 
 from rodexp import metrics
-from rodexp.interfaces import Observation, ObservationError
+from rodexp.interfaces import (
+    InfeasibleCommandError,
+    Observation,
+    ObservationError,
+    SolverError,
+)
 
 
 @dataclass
@@ -78,6 +83,9 @@ class ServoResult:
     centerlines: list[np.ndarray]
     J: np.ndarray
     reason: str
+    n_clamped: int = 0
+    n_saturated: int = 0
+    message: str = ""
 
 
 def saturate(
@@ -196,7 +204,11 @@ def servo(
 
     ``on_step(k, metrics)`` is called after every step with T1, T2, T3, |u|, |e| (for
     logging as it happens). Stops when converged (RMS point error <= cfg.tol) or after
-    cfg.max_steps.
+    cfg.max_steps. A command the backend refuses (``InfeasibleCommandError``: rod
+    overstretched, outside the workspace, with the backend's ``on_infeasible=raise``) or a
+    failed rod solve ends the servo for this target as not converged, with ``reason`` and
+    ``message`` saying why; with ``on_infeasible=clamp`` the backend clips instead and the
+    clipped steps are counted in ``n_clamped``.
     """
     c_star = np.asarray(c_star, dtype=float)
     s_star = encode(features, c_star)
@@ -217,9 +229,10 @@ def servo(
     if metrics.converged(c, c_star, cfg.tol):
         return ServoResult(True, 0, T3, metrics.rms_point_error(c, c_star), 0.0, history,
                            centerlines, estimator.J, "converged")
-    reason = "max_steps"
+    reason, message = "max_steps", ""
     done = False
     k = 0
+    n_clamped = n_saturated = 0
     for k in range(1, cfg.max_steps + 1):
         t_step = time.perf_counter()
         u_raw = np.asarray(controller.command(s, s_star, estimator.J), dtype=float).reshape(-1)
@@ -227,7 +240,17 @@ def servo(
             u_raw, is_ang, cfg.max_linear_step_m, cfg.max_angular_step_rad, cfg.saturation
         )
         step_ms = (time.perf_counter() - t_step) * 1e3
-        obs = backend.apply(u)
+        try:
+            obs = backend.apply(u)
+        except InfeasibleCommandError as exc:
+            # the backend refused (on_infeasible=raise): this target ends, not converged
+            reason, message = "infeasible", str(exc)
+            break
+        except SolverError as exc:
+            reason, message = "solver_error", str(exc)
+            break
+        n_clamped += int(bool(obs.info.get("clamped", False)))
+        n_saturated += int(sat)
         u_applied = np.asarray(obs.info.get("u_applied", u), dtype=float)
         c = centerline_of(obs, extractor)
         t_step = time.perf_counter()
@@ -266,4 +289,7 @@ def servo(
         centerlines=centerlines,
         J=np.array(estimator.J),
         reason=reason,
+        n_clamped=n_clamped,
+        n_saturated=n_saturated,
+        message=message,
     )

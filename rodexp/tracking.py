@@ -347,7 +347,16 @@ def _experiment_name(cfg: Any) -> str:
         return "rodexp"
 
 
-class SweepCallback:
+def _callback_base() -> type:
+    try:
+        from hydra.experimental.callback import Callback
+
+        return Callback
+    except ImportError:  # pragma: no cover
+        return object
+
+
+class SweepCallback(_callback_base()):  # type: ignore[misc]
     """Hydra callback: one MLflow parent run per multirun, created before any job starts."""
 
     def __init__(self, **_: Any) -> None:
@@ -391,7 +400,32 @@ class SweepCallback:
         n_failed = sum(s != "FINISHED" for s in statuses)
         client.set_tag(parent, "rodexp.n_jobs", len(statuses))
         client.set_tag(parent, "rodexp.n_failed", n_failed)
-        client.set_terminated(parent, "FINISHED" if n_failed == 0 else "FAILED")
+        try:
+            self._summarize(config, client, parent, sweep_dir, children)
+        finally:
+            client.set_terminated(parent, "FINISHED" if n_failed == 0 else "FAILED")
+
+    @staticmethod
+    def _summarize(config, client, parent, sweep_dir, children) -> None:
+        """If the task class defines ``sweep_summary(runs) -> str`` (markdown), write it to
+        ``<sweep dir>/summary.md``, log it on the parent run and print it."""
+        from rodexp import registry
+
+        try:
+            cls = registry.get_class("task", str(config.task.name))
+        except Exception:  # noqa: BLE001 - a sweep over tasks: no single summary
+            return
+        summary = getattr(cls, "sweep_summary", None)
+        if not callable(summary):
+            return
+        finished = [r for r in children if r.info.status == "FINISHED"]
+        text = summary(sorted(finished, key=lambda r: int(r.data.tags.get(TAG_JOB, 0))))
+        if not text:
+            return
+        path = Path(sweep_dir) / "summary.md"
+        path.write_text(text)
+        client.log_artifact(parent, str(path))
+        print(f"[rodexp] sweep summary ({path}):\n{text}", flush=True)
 
 
 def start_run(cfg: Any, run_dir: Path, hydra_cfg: Any | None) -> Tracker:

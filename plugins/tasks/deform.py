@@ -106,12 +106,17 @@ class DeformTask(Plugin):
                 saturation=tc.saturation,
                 jacobian_init=tc.jacobian_init,
             )
-            p = int(np.asarray(features.encode(np.asarray(obs0.centerline).reshape(1, -1))).size)
+            p = loop.encode(features, loop.centerline_of(obs0)).size
+            # the target set first: it depends on target_seed and the backend config only,
+            # so every job of a sweep servoes to identical targets
+            targets = []
             for i in range(tc.n_targets):
+                obs = backend.reset(seed=ctx.seed)
                 rng = np.random.default_rng([tc.target_seed, i])
-                obs = backend.move_to(np.asarray(obs0.r))
-                c_star, _ = make_target(backend, rng, obs, tc.target_min_change_rel * L)
-                obs = backend.move_to(np.asarray(obs0.r))
+                targets.append(make_target(backend, rng, obs, tc.target_min_change_rel * L)[0])
+            ctx.log_dict({"c_star": [c.tolist() for c in targets]}, "targets.json")
+            for i, c_star in enumerate(targets):
+                obs = backend.reset(seed=ctx.seed)
                 J0, obs = loop.initial_jacobian(backend, features, tc.jacobian_init, p, obs)
 
                 def on_step(k, row, _i=i):
@@ -123,9 +128,13 @@ class DeformTask(Plugin):
                 results.append(res)
                 ctx.log_metrics(
                     {"target_steps": res.steps, "target_final_T3": res.final_T3,
-                     "target_converged": float(res.converged)},
+                     "target_converged": float(res.converged),
+                     "target_final_rms_m": res.final_rms},
                     step=i,
                 )
+                if res.reason not in ("converged", "max_steps"):
+                    ctx.log_text(f"target {i}: {res.reason}: {res.message}\n",
+                                 f"failures/target_{i}.txt")
                 if i == 0 and tc.plots:
                     self._plots(ctx, res, c_star)
                     ctx.log_dict(
@@ -136,15 +145,46 @@ class DeformTask(Plugin):
         finally:
             backend.close()
         conv = np.array([r.converged for r in results])
+        steps_conv = [r.steps for r in results if r.converged]
+        step_ms = np.concatenate([r.history["step_ms"] for r in results if r.history["step_ms"]]
+                                 or [np.array([np.nan])])
+        reasons = [r.reason for r in results]
         return {
             "steps": float(np.median([r.steps for r in results])),
+            "steps_median_converged": float(np.median(steps_conv)) if steps_conv else np.nan,
             "converged": float(conv.all()),
             "success_rate": float(conv.mean()),
             "final_T3": float(np.median([r.final_T3 for r in results])),
             "final_rms_m": float(np.median([r.final_rms for r in results])),
             "time_s": float(np.sum([r.time_s for r in results])),
+            "control_step_ms": float(np.median(step_ms)),
             "n_targets": float(len(results)),
+            "n_infeasible": float(reasons.count("infeasible")),
+            "n_solver_error": float(reasons.count("solver_error")),
+            "n_clamped_steps": float(sum(r.n_clamped for r in results)),
         }
+
+    @staticmethod
+    def sweep_summary(runs: list) -> str:
+        """Markdown table of a sweep: one row per job, with the paper's Table 2 beside."""
+        if not runs:
+            return ""
+        keys = ["estimator.name", "controller.name", "features.name", "features.p"]
+        varying = [k for k in keys if len({r.data.params.get(k) for r in runs}) > 1] or keys[:1]
+        head = "| job | " + " | ".join(varying) + " | success | median steps | final T3 |"
+        lines = [head, "|" + "---|" * (len(varying) + 4)]
+        for r in runs:
+            m, pr = r.data.metrics, r.data.params
+            lines.append(
+                f"| {r.data.tags.get('rodexp.job_num', '?')} | "
+                + " | ".join(str(pr.get(k, "")) for k in varying)
+                + f" | {m.get('success_rate', float('nan')):.2f}"
+                f" | {m.get('steps_median_converged', float('nan')):.1f}"
+                f" | {m.get('final_T3', float('nan')):.4g} |"
+            )
+        lines += ["", "Paper, Table 2 (simulation; threshold not given): steps / time to converge",
+                  "R1 58 / 33.64 s, SR1 48 / 27.84 s, DFP 32 / 18.56 s, BFGS 22 / 12.76 s."]
+        return "\n".join(lines) + "\n"
 
     @staticmethod
     def _plots(ctx: Any, res: loop.ServoResult, c_star: np.ndarray) -> None:
