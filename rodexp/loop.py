@@ -257,9 +257,9 @@ def servo(
         s_new = encode(features, c)
         y = s_new - s
         J_prior = np.array(estimator.J, copy=True)
-        J = estimator.update(u_applied, y)
+        estimator.update(u_applied, y)
         step_ms += (time.perf_counter() - t_step) * 1e3
-        s_hat = s_hat + J @ u_applied
+        s_hat = s_hat + J_prior @ u_applied  # a-priori J: see metrics.t1
         s = s_new
         T3 = metrics.t3(c, c_star)
         row = {

@@ -9,7 +9,14 @@ import numpy as np
 
 
 def t1(s: np.ndarray, s_hat: np.ndarray) -> float:
-    """T1 = ||s_k - s_hat_k||, with s_hat_k = s_hat_{k-1} + J_k u_k integrated open loop."""
+    """T1 = ||s_k - s_hat_k||, s_hat integrated open loop along the trajectory (eq. 13).
+
+    The paper writes s_hat_k = s_hat_{k-1} + J_k u_k. If J_k is the estimate *after* the
+    update with (u_k, y_k), every secant update has J_k u_k = y_k, so s_hat_k = s_k and T1
+    is zero by construction (measured: exactly 0 for r1, sr1, dfp, bfgs). rodexp integrates
+    with the a-priori estimate, s_hat_k = s_hat_{k-1} + J_{k-1} u_k, so T1 is the drift of
+    the accumulated one-step prediction errors (the same choice as for T2).
+    """
     return float(np.linalg.norm(np.asarray(s) - np.asarray(s_hat)))
 
 

@@ -5,12 +5,16 @@ radius and speed are not given, so rodexp uses ``radius_m`` = 0.05 m and ``steps
 = 120 steps per revolution, i.e. 2.6 mm per step, and keeps both in config) while the
 estimator updates J with every move. Logged per step (with step numbers):
 
-- ``T1`` = ||s_k - s_hat_k||, s_hat_k = s_hat_{k-1} + J_k u_k (eq. 13, open-loop
-  integration of the estimate along the trajectory from s_hat_0 = s_0);
+- ``T1`` = ||s_k - s_hat_k||, s_hat_k = s_hat_{k-1} + J_{k-1} u_k (eq. 13, open-loop
+  integration of the estimate along the trajectory from s_hat_0 = s_0, with the a-priori
+  estimate: with the a-posteriori J_k, J_k u_k = y_k for every secant update and T1 would
+  be zero by construction, see ``rodexp.metrics.t1``);
 - ``T2`` = ||y_k - J_{k-1} u_k|| with the a-priori J (eq. 16; with the a-posteriori J any
   secant update makes T2 zero by construction, see NOTES.md).
 
-Summary: ``T1_mean``, ``T2_mean``, ``T1_final``, ``T2_max``, ``n_skipped``. J_0 comes from
+Summary: ``T1_mean``, ``T2_mean``, ``T1_final``, ``T2_max``, ``n_skipped``, and
+``T2_rel_mean`` = mean of T2_k / ||y_k|| (the one-step prediction error relative to the
+feature change, independent of the features' scale). J_0 comes from
 small exploratory moves at the circle's first point (``jacobian_init``).
 """
 
@@ -83,7 +87,7 @@ class ValidateJacobianTask(Plugin):
             estimator.reset(J0)
             s = loop.encode(features, loop.centerline_of(obs))
             s_hat = s.copy()
-            T1s, T2s, traj_s, traj_hat = [], [], [s], [s_hat]
+            T1s, T2s, T2rel, traj_s, traj_hat = [], [], [], [s], [s_hat]
             for k in range(1, n + 1):
                 u = np.zeros(backend.q)
                 u[[i, j]] = path[k] - path[k - 1]
@@ -92,12 +96,13 @@ class ValidateJacobianTask(Plugin):
                 s_new = loop.encode(features, loop.centerline_of(obs))
                 y = s_new - s
                 J_prior = estimator.J
-                J = estimator.update(u, y)
-                s_hat = s_hat + J @ u
+                estimator.update(u, y)
+                s_hat = s_hat + J_prior @ u  # a-priori J (metrics.t1)
                 s = s_new
                 T1, T2 = metrics.t1(s, s_hat), metrics.t2(y, J_prior, u)
                 T1s.append(T1)
                 T2s.append(T2)
+                T2rel.append(T2 / max(float(np.linalg.norm(y)), 1e-300))
                 traj_s.append(s)
                 traj_hat.append(s_hat)
                 ctx.log_metrics({"T1": T1, "T2": T2}, step=k)
@@ -110,6 +115,7 @@ class ValidateJacobianTask(Plugin):
             "T2_mean": float(np.mean(T2s)),
             "T1_final": float(T1s[-1]),
             "T2_max": float(np.max(T2s)),
+            "T2_rel_mean": float(np.mean(T2rel)),
             "n_skipped": float(getattr(estimator, "n_skipped", 0)),
             "steps": float(n),
         }
@@ -133,3 +139,22 @@ class ValidateJacobianTask(Plugin):
         axes[2].legend(fontsize=7)
         fig.tight_layout()
         ctx.log_figure(fig, "plots/T1_T2.png")
+
+    @staticmethod
+    def sweep_summary(runs: list) -> str:
+        """Markdown table: mean T1 and T2 per estimator, best (lowest T2) first."""
+        rows = sorted(
+            runs, key=lambda r: r.data.metrics.get("T2_mean", float("inf"))
+        )
+        lines = ["| estimator | mean T1 | mean T2 | mean T2/|y| | max T2 | skipped |",
+                 "|---|---|---|---|---|---|"]
+        for r in rows:
+            m = r.data.metrics
+            lines.append(
+                f"| {r.data.params.get('estimator.name', '?')} | {m.get('T1_mean', 0):.4g} | "
+                f"{m.get('T2_mean', 0):.4g} | {m.get('T2_rel_mean', 0):.3f} | "
+                f"{m.get('T2_max', 0):.4g} | "
+                f"{int(m.get('n_skipped', 0))} |"
+            )
+        lines += ["", "Paper (Fig. 2, Table 2): BFGS best, then DFP, SR1, R1."]
+        return "\n".join(lines) + "\n"
