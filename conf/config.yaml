@@ -9,7 +9,6 @@ defaults:
   - features: pca
   - estimator: r1
   - controller: mpc
-  - experiment: null
   - _self_
 
 seed: 0

@@ -62,6 +62,16 @@ class ServoConfig:
       ``deform`` sets it from ``tol_rel`` x rod length in the direct path.
     saturation: ``scale`` shrinks the whole command so every DOF is within its limit
       (keeps the direction); ``clip`` clips each DOF independently.
+    on_bad_observation: what to do with a frame whose centerline or features cannot be
+      used (empty mask, lost rod, NaN): ``hold`` (default, safe: command no motion and wait
+      for a good frame), ``skip`` (keep servoing from the last good features), ``abort``
+      (end this target). After ``max_bad_frames`` bad frames in a row the target is aborted.
+      The motion made since the last good frame is accumulated, so the next estimator
+      update uses the pair (sum of u, s_new - s_last_good).
+    divergence_ratio / divergence_patience: the estimator is declared diverging when its
+      a-priori prediction error exceeds ``divergence_ratio`` x ||y|| (plus 1e-12) for
+      ``divergence_patience`` steps in a row, or J is not finite; it is then reset to J_0
+      (``n_estimator_resets``); after ``max_estimator_resets`` the target is aborted.
     """
 
     max_steps: int = 300
@@ -70,6 +80,18 @@ class ServoConfig:
     max_angular_step_rad: float = 0.1
     saturation: str = "scale"
     jacobian_init: JacobianInit = field(default_factory=JacobianInit)
+    on_bad_observation: str = "hold"
+    max_bad_frames: int = 10
+    divergence_ratio: float = 20.0
+    divergence_patience: int = 3
+    max_estimator_resets: int = 5
+
+    def validate(self) -> None:
+        allowed = ("hold", "skip", "abort")
+        if self.on_bad_observation not in allowed:
+            raise ValueError(f"on_bad_observation {self.on_bad_observation!r} not in {allowed}")
+        if self.saturation not in ("scale", "clip"):
+            raise ValueError(f"saturation {self.saturation!r} not in ('scale', 'clip')")
 
 
 @dataclass
@@ -86,6 +108,8 @@ class ServoResult:
     n_clamped: int = 0
     n_saturated: int = 0
     message: str = ""
+    n_bad_frames: int = 0
+    n_estimator_resets: int = 0
 
 
 def saturate(
@@ -232,13 +256,21 @@ def servo(
     reason, message = "max_steps", ""
     done = False
     k = 0
-    n_clamped = n_saturated = 0
+    n_clamped = n_saturated = n_bad = n_resets = 0
+    bad_in_row = diverging_in_row = 0
+    holding = False
+    u_since = np.zeros(backend.q)  # motion since the last good frame
+    J0 = np.array(J0, dtype=float)
     for k in range(1, cfg.max_steps + 1):
         t_step = time.perf_counter()
-        u_raw = np.asarray(controller.command(s, s_star, estimator.J), dtype=float).reshape(-1)
-        u, sat = saturate(
-            u_raw, is_ang, cfg.max_linear_step_m, cfg.max_angular_step_rad, cfg.saturation
-        )
+        if holding:
+            u, sat = np.zeros(backend.q), False
+        else:
+            u_raw = np.asarray(controller.command(s, s_star, estimator.J), dtype=float)
+            u, sat = saturate(
+                u_raw.reshape(-1), is_ang, cfg.max_linear_step_m, cfg.max_angular_step_rad,
+                cfg.saturation,
+            )
         step_ms = (time.perf_counter() - t_step) * 1e3
         try:
             obs = backend.apply(u)
@@ -251,20 +283,43 @@ def servo(
             break
         n_clamped += int(bool(obs.info.get("clamped", False)))
         n_saturated += int(sat)
-        u_applied = np.asarray(obs.info.get("u_applied", u), dtype=float)
-        c = centerline_of(obs, extractor)
+        u_since = u_since + np.asarray(obs.info.get("u_applied", u), dtype=float)
         t_step = time.perf_counter()
-        s_new = encode(features, c)
+        try:
+            c = centerline_of(obs, extractor)
+            s_new = encode(features, c)
+        except ObservationError as exc:
+            n_bad += 1
+            bad_in_row += 1
+            if cfg.on_bad_observation == "abort" or bad_in_row > cfg.max_bad_frames:
+                reason, message = "bad_observation", f"{bad_in_row} bad frame(s): {exc}"
+                break
+            holding = cfg.on_bad_observation == "hold"
+            continue
+        bad_in_row, holding = 0, False
+        u_applied, u_since = u_since, np.zeros(backend.q)
         y = s_new - s
         J_prior = np.array(estimator.J, copy=True)
-        estimator.update(u_applied, y)
+        J_new = np.asarray(estimator.update(u_applied, y))
         step_ms += (time.perf_counter() - t_step) * 1e3
+        T2 = metrics.t2(y, J_prior, u_applied)
+        if not np.all(np.isfinite(J_new)) or T2 > cfg.divergence_ratio * np.linalg.norm(y) + 1e-12:
+            diverging_in_row += 1
+        else:
+            diverging_in_row = 0
+        if diverging_in_row >= cfg.divergence_patience or not np.all(np.isfinite(J_new)):
+            n_resets += 1
+            diverging_in_row = 0
+            if n_resets > cfg.max_estimator_resets:
+                reason, message = "diverged", f"estimator reset {n_resets - 1} times"
+                break
+            estimator.reset(J0)
         s_hat = s_hat + J_prior @ u_applied  # a-priori J: see metrics.t1
         s = s_new
         T3 = metrics.t3(c, c_star)
         row = {
             "T1": metrics.t1(s, s_hat),
-            "T2": metrics.t2(y, J_prior, u_applied),
+            "T2": T2,
             "T3": T3,
             "u_norm": float(np.linalg.norm(u_applied)),
             "e_norm": float(np.linalg.norm(s_star - s)),
@@ -292,4 +347,6 @@ def servo(
         n_clamped=n_clamped,
         n_saturated=n_saturated,
         message=message,
+        n_bad_frames=n_bad,
+        n_estimator_resets=n_resets,
     )

@@ -119,3 +119,89 @@ def test_metrics_definitions():
     assert metrics.converged(c, cs, np.sqrt(2)) and not metrics.converged(c, cs, 1.4)
     J = np.eye(2)
     assert metrics.t2(np.array([1.0, 0.0]), J, np.array([1.0, 0.0])) == 0.0
+
+
+class GlitchyRod(LinearRod):
+    """Returns NaN centerlines on chosen apply() calls (a lost rod / broken frame)."""
+
+    def __init__(self, bad_calls, **kw):
+        super().__init__(**kw)
+        self.bad_calls = set(bad_calls)
+        self.calls = 0
+        self.commands = []
+
+    def apply(self, u):
+        self.calls += 1
+        self.commands.append(np.array(u))
+        obs = super().apply(u)
+        if self.calls in self.bad_calls:
+            obs.centerline = np.full_like(obs.centerline, np.nan)
+        return obs
+
+
+def _servo_glitchy(bad_calls, **cfg_kw):
+    rod = GlitchyRod(bad_calls, q=2)
+    feats = Proj(np.random.default_rng(4).normal(size=(4, 40)))
+    r_star = np.array([0.05, -0.04])
+    c_star = (rod.c0 + rod.B @ r_star).reshape(-1, 2)
+    obs = rod.reset()
+    J0 = feats.W @ rod.B
+    cfg = loop.ServoConfig(tol=1e-6, max_steps=200, **cfg_kw)
+    res = loop.servo(rod, feats, registry.create("estimator", "r1"),
+                     registry.create("controller", "mpc"), c_star, cfg, obs, J0)
+    return rod, res
+
+
+def test_bad_frames_hold_position_then_recover():
+    rod, res = _servo_glitchy({3, 4, 5})
+    assert res.converged and res.n_bad_frames == 3
+    # after the first bad frame (call 3) the loop commands no motion until a good frame
+    assert np.all(rod.commands[3] == 0) and np.all(rod.commands[4] == 0)
+    # the accumulated motion is used for the next update: J stays exact on a linear map
+    assert max(res.history["T2"]) < 1e-9
+
+
+def test_bad_frames_abort_policy_and_limit():
+    _, res = _servo_glitchy({2}, on_bad_observation="abort")
+    assert not res.converged and res.reason == "bad_observation" and res.steps == 2
+    _, res = _servo_glitchy(set(range(3, 40)), max_bad_frames=4)
+    assert res.reason == "bad_observation" and res.n_bad_frames == 5
+
+
+def test_skip_policy_keeps_moving():
+    rod, res = _servo_glitchy({3}, on_bad_observation="skip")
+    assert res.converged and res.n_bad_frames == 1
+    assert np.linalg.norm(rod.commands[3]) > 0
+
+
+class Wrong:
+    """An estimator that returns a wildly wrong J after each update (to test resets)."""
+
+    def __init__(self):
+        self.J_ = None
+        self.resets = 0
+
+    def reset(self, J0):
+        self.J_ = np.array(J0, float)
+        self.resets += 1
+
+    def update(self, u, y):
+        self.J_ = -50.0 * self.J_
+        return self.J_
+
+    @property
+    def J(self):
+        return self.J_
+
+
+def test_diverging_estimator_is_reset_then_target_aborted():
+    rod = LinearRod(q=2)
+    feats = Proj(np.random.default_rng(4).normal(size=(4, 40)))
+    c_star = (rod.c0 + rod.B @ np.array([0.05, -0.04])).reshape(-1, 2)
+    est = Wrong()
+    cfg = loop.ServoConfig(tol=1e-9, max_steps=300, divergence_patience=2,
+                           max_estimator_resets=3)
+    res = loop.servo(rod, feats, est, registry.create("controller", "mpc"), c_star, cfg,
+                     rod.reset(), feats.W @ rod.B)
+    assert res.reason == "diverged" and res.n_estimator_resets == 4
+    assert est.resets == 1 + 3  # the initial reset plus three divergence resets

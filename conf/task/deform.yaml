@@ -15,6 +15,11 @@ jacobian_init:
   amplitude_rad: 0.03
   return_to_start: true
   seed: 0
+on_bad_observation: hold      # hold (no motion until a good frame) | skip | abort
+max_bad_frames: 10            # bad frames in a row before the target is aborted
+divergence_ratio: 20.0        # estimator diverging when T2 > ratio * |y| ...
+divergence_patience: 3        # ... this many steps in a row: it is reset to J0
+max_estimator_resets: 5
 fit:                          # how the features are fitted (cached under outputs/cache)
   samples: 3000               # centerlines from random gripper motions
   seed: 12345

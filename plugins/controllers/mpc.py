@@ -130,7 +130,19 @@ class MPC(Plugin):
 
     Config = MPCConfig
 
+    def _coefficients(self) -> tuple[float, float]:
+        if getattr(self, "coef_", None) is None:
+            self.coef_ = mpc_coefficients(self.cfg.H, self.cfg.alpha, self.cfg.rho, self.cfg.form)
+        return self.coef_
+
     def _Q(self, q: int) -> np.ndarray:
+        cached = getattr(self, "Q_", None)
+        if cached is not None and cached.shape[0] == q:
+            return cached
+        self.Q_ = self._build_Q(q)
+        return self.Q_
+
+    def _build_Q(self, q: int) -> np.ndarray:
         if self.cfg.Q_diag:
             if len(self.cfg.Q_diag) != q:
                 raise ValueError(f"Q_diag has {len(self.cfg.Q_diag)} entries, the robot has q={q}")
@@ -140,7 +152,7 @@ class MPC(Plugin):
     def command(self, s: np.ndarray, s_star: np.ndarray, J: np.ndarray) -> np.ndarray:
         s, s_star, J = _check(s, s_star, J)
         e = s_star - s
-        A, B = mpc_coefficients(self.cfg.H, self.cfg.alpha, self.cfg.rho, self.cfg.form)
+        A, B = self._coefficients()
         Q = self._Q(J.shape[1])
         if self.cfg.form == "paper":
             M = A * J + np.linalg.pinv(J.T) @ Q

@@ -45,6 +45,11 @@ class DeformConfig:
     max_angular_step_rad: float = 0.1
     saturation: str = "scale"
     jacobian_init: loop.JacobianInit = field(default_factory=loop.JacobianInit)
+    on_bad_observation: str = "hold"
+    max_bad_frames: int = 10
+    divergence_ratio: float = 20.0
+    divergence_patience: int = 3
+    max_estimator_resets: int = 5
     fit: FitSettings = field(default_factory=FitSettings)
     plots: bool = True
 
@@ -55,9 +60,23 @@ class DeformConfig:
             raise ValueError(f"tol_rel must be > 0, got {self.tol_rel}")
         if self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
-        if self.saturation not in ("scale", "clip"):
-            raise ValueError(f"saturation {self.saturation!r} not in ('scale', 'clip')")
+        self.servo_config(1.0).validate()
         self.jacobian_init.validate()
+
+    def servo_config(self, rod_length_m: float) -> loop.ServoConfig:
+        return loop.ServoConfig(
+            max_steps=self.max_steps,
+            tol=self.tol_rel * rod_length_m,
+            max_linear_step_m=self.max_linear_step_m,
+            max_angular_step_rad=self.max_angular_step_rad,
+            saturation=self.saturation,
+            jacobian_init=self.jacobian_init,
+            on_bad_observation=self.on_bad_observation,
+            max_bad_frames=self.max_bad_frames,
+            divergence_ratio=self.divergence_ratio,
+            divergence_patience=self.divergence_patience,
+            max_estimator_resets=self.max_estimator_resets,
+        )
 
 
 def make_target(backend: Any, rng: np.random.Generator, obs0: Any, min_change: float,
@@ -98,14 +117,7 @@ class DeformTask(Plugin):
         try:
             obs0 = backend.reset(seed=ctx.seed)
             L = float(backend.rod_length_m)
-            servo_cfg = loop.ServoConfig(
-                max_steps=tc.max_steps,
-                tol=tc.tol_rel * L,
-                max_linear_step_m=tc.max_linear_step_m,
-                max_angular_step_rad=tc.max_angular_step_rad,
-                saturation=tc.saturation,
-                jacobian_init=tc.jacobian_init,
-            )
+            servo_cfg = tc.servo_config(L)
             p = loop.encode(features, loop.centerline_of(obs0)).size
             # the target set first: it depends on target_seed and the backend config only,
             # so every job of a sweep servoes to identical targets
@@ -162,6 +174,8 @@ class DeformTask(Plugin):
             "n_infeasible": float(reasons.count("infeasible")),
             "n_solver_error": float(reasons.count("solver_error")),
             "n_clamped_steps": float(sum(r.n_clamped for r in results)),
+            "n_bad_frames": float(sum(r.n_bad_frames for r in results)),
+            "n_estimator_resets": float(sum(r.n_estimator_resets for r in results)),
         }
 
     @staticmethod

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
-from rodexp.plugins.controllers.mpc import _int_w, _int_w2, mpc_coefficients
 from scipy.optimize import minimize
 
 from rodexp import registry
+from rodexp.plugins.controllers.mpc import _int_w, _int_w2, mpc_coefficients
 
 
 def cost(u, e, J, H, alpha, rho, Q):
