@@ -25,5 +25,6 @@ fit:                          # how the features are fitted (cached under output
   seed: 12345
   max_linear_step_m: 0.01     # step between recorded shapes
   max_angular_step_rad: 0.1
-  model: ""                   # path to a saved features model; empty: fit (or use the cache)
+  model: ""                   # a saved features model: path, or the run id of a train_features run
+  dataset: ""                 # fit on a generate dataset: path or run id; empty: random motions
 plots: true

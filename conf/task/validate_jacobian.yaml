@@ -18,5 +18,6 @@ fit:
   seed: 12345
   max_linear_step_m: 0.01
   max_angular_step_rad: 0.1
-  model: ""
+  model: ""                   # a saved features model: path, or a train_features run id
+  dataset: ""                 # fit on a generate dataset (path or run id) instead of random motions
 plots: true

@@ -1,4 +1,16 @@
-"""What several tasks share: fitting (and caching) the features on random-motion shapes."""
+"""What several tasks share: fitting (and caching) the features, and cached datasets.
+
+* :class:`FitSettings` / :func:`fitted_features`: the features plugin of a run, fitted on
+  random-motion shapes or on a dataset from ``generate`` (``fit.dataset``), or a trained model
+  loaded from a file or a ``train_features`` run (``fit.model``); fits are cached under
+  ``outputs/cache/features/<hash>``.
+* :func:`generated_dataset`: a ``generate``-style dataset made in-process and cached under
+  ``outputs/cache/datasets/<hash>`` (used by ``train_features`` when no dataset is named).
+
+Both caches are written into a temporary folder that is renamed into place (atomic), and the
+dataset cache is built under a file lock, so parallel jobs of a sweep neither collide nor
+generate the same data twice.
+"""
 
 from __future__ import annotations
 
@@ -14,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-CACHE_VERSION = 1
+CACHE_VERSION = 1  # unchanged keys for random-motion fits; dataset fits add dataset_sha256
 
 
 @dataclass
@@ -23,7 +35,13 @@ class FitSettings:
 
     samples: number of centerlines from random gripper motions; seed: their seed;
     steps of at most max_linear_step_m / max_angular_step_rad between shapes;
-    model: path of a saved model to load instead (empty: fit, or reuse the cache).
+    model: a trained model to load instead of fitting: a file written by a features plugin's
+    ``save``, a ``model/`` folder, or the MLflow run id (``runs:/<id>`` or bare) of a
+    ``train_features`` run (its ``model/`` artifact is downloaded into the cache). Empty: fit,
+    or reuse the cache;
+    dataset: fit on this dataset from ``generate`` (a ``.npz`` path, ``runs:/<id>`` or a bare
+    run id; every shape in it is used) instead of ``samples`` random-motion shapes. Empty:
+    random motions.
     """
 
     samples: int = 3000
@@ -31,6 +49,7 @@ class FitSettings:
     max_linear_step_m: float = 0.01
     max_angular_step_rad: float = 0.1
     model: str = ""
+    dataset: str = ""
 
 
 def _plain_cfg(node: Any) -> Any:
@@ -67,47 +86,78 @@ def random_motion_centerlines(
     return np.array(C), np.array(R)
 
 
-def _cache_key(cfg: Any, fit: FitSettings) -> str:
-    payload = {
+def _cache_key(cfg: Any, fit: FitSettings, dataset_sha256: str | None = None) -> str:
+    """Hash of what determines a fit: the features config and the training data. With
+    ``fit.dataset`` the data is identified by the dataset's SHA-256 (so the same data named
+    by path or by run id shares one entry, and a file overwritten in place gets a new one);
+    otherwise by the backend config and the random-motion settings."""
+    payload: dict[str, Any] = {
         "version": CACHE_VERSION,
-        "backend": _plain_cfg(cfg.backend),
         "features": _plain_cfg(cfg.features),
-        "fit_samples": fit.samples,
-        "fit_seed": fit.seed,
-        "max_linear_step_m": fit.max_linear_step_m,
-        "max_angular_step_rad": fit.max_angular_step_rad,
     }
+    if dataset_sha256 is not None:
+        payload["dataset_sha256"] = dataset_sha256
+    else:
+        payload.update({
+            "backend": _plain_cfg(cfg.backend),
+            "fit_samples": fit.samples,
+            "fit_seed": fit.seed,
+            "max_linear_step_m": fit.max_linear_step_m,
+            "max_angular_step_rad": fit.max_angular_step_rad,
+        })
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
-    """The features plugin of this run, fitted: loaded from ``fit.model`` (a file written by
-    the plugin's ``save``; its own metadata says which plugin), from the cache, or fitted on
-    fresh random-motion centerlines and cached (written atomically)."""
-    if fit.model:
-        from rodexp.plugins.features.serialization import load_features
+    """The features plugin of this run, fitted.
 
-        return load_features(fit.model), {"features_source": "file"}
+    * ``fit.model`` set: loaded from that file / folder / train_features run (see
+      :mod:`rodexp.plugins.tasks.artifacts`); its own metadata says which plugin, so the
+      run's ``features`` group is not used;
+    * else from the cache ``<cache_dir>/features/<key>`` (:func:`_cache_key`);
+    * else fitted on ``fit.dataset`` (all its shapes, checksum verified) or on ``fit.samples``
+      fresh random-motion centerlines, and cached (written atomically).
+
+    Returns ``(features, info)``; ``info["features_source"]`` is ``file``, ``run``,
+    ``cache`` or ``fitted``.
+    """
+    from rodexp import tracking
+    from rodexp.plugins.tasks import artifacts
+
+    uri = tracking.tracking_uri(Path(ctx.output_root))
+    if fit.model:
+        features, minfo = artifacts.load_model_ref(fit.model, ctx.cache_dir, uri)
+        source = "file" if minfo["source"] == "path" else "run"
+        info = {"features_source": source, "model_path": minfo["path"]}
+        if minfo["run_id"]:
+            info["model_run_id"] = minfo["run_id"]
+        return features, info
     features = ctx.create("features")
     cls = type(features)
-    key = _cache_key(ctx.cfg, fit)
+    sha = artifacts.dataset_checksum(fit.dataset, ctx.cache_dir, uri) if fit.dataset else None
+    key = _cache_key(ctx.cfg, fit, sha)
     cache = Path(ctx.cache_dir) / "features" / key
     meta_path = cache / "meta.json"
     if meta_path.exists():
         meta = json.loads(meta_path.read_text())
         return cls.load(cache / meta["model_file"]), {"features_source": "cache", "key": key}
     t0 = time.perf_counter()
-    backend = ctx.create("backend")
-    try:
-        C, _ = random_motion_centerlines(
-            backend,
-            fit.samples,
-            np.random.default_rng(fit.seed),
-            fit.max_linear_step_m,
-            fit.max_angular_step_rad,
-        )
-    finally:
-        backend.close()
+    if fit.dataset:
+        C, _, _, dinfo = artifacts.load_dataset_ref(fit.dataset, ctx.cache_dir, uri)
+        data_meta: dict[str, Any] = {"dataset": dinfo.as_dict()}
+    else:
+        backend = ctx.create("backend")
+        try:
+            C, _ = random_motion_centerlines(
+                backend,
+                fit.samples,
+                np.random.default_rng(fit.seed),
+                fit.max_linear_step_m,
+                fit.max_angular_step_rad,
+            )
+        finally:
+            backend.close()
+        data_meta = {"dataset": None}
     gen_s = time.perf_counter() - t0
     features.fit(C.reshape(len(C), -1))
     fit_s = time.perf_counter() - t0 - gen_s
@@ -116,10 +166,115 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
     model_path = Path(features.save(tmp / "model"))
     (tmp / "meta.json").write_text(
         json.dumps({"model_file": model_path.name, "key": key, "n": len(C),
-                    "features": _plain_cfg(ctx.cfg.features)})
+                    "features": _plain_cfg(ctx.cfg.features), **data_meta})
     )
+    _publish(tmp, cache)
+    info = {"features_source": "fitted", "key": key, "gen_s": gen_s, "fit_s": fit_s}
+    return features, info
+
+
+def _publish(tmp: Path, dest: Path) -> None:
+    """Rename the finished folder ``tmp`` to ``dest`` (atomic); if a parallel job got there
+    first, keep theirs and drop ours."""
     try:
-        os.rename(tmp, cache)  # atomic: a parallel job that lost the race keeps its own copy
+        os.rename(tmp, dest)
     except OSError:
         shutil.rmtree(tmp, ignore_errors=True)
-    return features, {"features_source": "fitted", "key": key, "gen_s": gen_s, "fit_s": fit_s}
+
+
+# -- datasets generated in-process ---------------------------------------------------------
+
+
+@dataclass
+class GenerateSettings:
+    """A dataset made in-process like the ``generate`` task: ``n_samples`` shapes, ``mode``
+    targets | walk, increments ``step_m`` / ``step_rad``, ``seed``."""
+
+    n_samples: int = 10000
+    mode: str = "targets"
+    step_m: float = 0.01
+    step_rad: float = 0.05
+    seed: int = 0
+
+
+def dataset_key(backend_cfg: Any, gen: GenerateSettings) -> str:
+    """Hash of the backend config and the generation settings (the dataset cache key)."""
+    import dataclasses
+
+    payload = {"version": 1, "backend": _plain_cfg(backend_cfg), **dataclasses.asdict(gen)}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def generated_dataset(ctx: Any, gen: GenerateSettings) -> tuple[Path, str, bool]:
+    """The ``.npz`` of the dataset ``gen`` on this run's backend, from the cache
+    ``<cache_dir>/datasets/<key>/dataset.npz`` or generated now (with
+    :func:`rodexp.plugins.tasks.generate.generate_shapes`) and cached.
+
+    Parallel jobs asking for the same key wait on a file lock while one generates; the files
+    are written into a temporary folder renamed into place. Returns ``(npz path, key,
+    generated now)``; load it with ``load_dataset`` (which verifies the checksum)."""
+    import dataclasses
+
+    from rodexp.plugins.backends.sim.dataset import save_dataset
+    from rodexp.plugins.tasks.generate import generate_shapes
+
+    key = dataset_key(ctx.cfg.backend, gen)
+    root = Path(ctx.cache_dir) / "datasets"
+    dest = root / key
+    npz = dest / "dataset.npz"
+    if npz.exists():
+        return npz, key, False
+    root.mkdir(parents=True, exist_ok=True)
+    with _file_lock(root / f".{key}.lock"):
+        if npz.exists():  # made by a parallel job while we waited
+            return npz, key, False
+        backend = ctx.create("backend")
+        t0 = time.perf_counter()
+        try:
+            C, R, E, stats = generate_shapes(
+                backend, gen.n_samples, np.random.default_rng(gen.seed), gen.mode, gen.step_m,
+                gen.step_rad, progress=False,
+            )
+        finally:
+            backend.close()
+        meta = {
+            "task": "train_features (in-process generate)",
+            "task_config": dataclasses.asdict(gen),
+            "seed": gen.seed,
+            "backend": _plain_cfg(ctx.cfg.backend),
+            "cache_key": key,
+            "generate_s": time.perf_counter() - t0,
+            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            **stats,
+        }
+        tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=root))
+        save_dataset(tmp / "dataset", C, R, E, meta)
+        _publish(tmp, dest)
+    return npz, key, True
+
+
+class _file_lock:
+    """An exclusive ``fcntl`` lock on ``path`` (a no-op where fcntl does not exist)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._fh: Any = None
+
+    def __enter__(self) -> _file_lock:
+        self._fh = open(self.path, "a")  # noqa: SIM115 - closed in __exit__
+        try:
+            import fcntl
+
+            fcntl.flock(self._fh.fileno(), fcntl.LOCK_EX)
+        except ImportError:  # pragma: no cover - not POSIX
+            pass
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        try:
+            import fcntl
+
+            fcntl.flock(self._fh.fileno(), fcntl.LOCK_UN)
+        except ImportError:  # pragma: no cover
+            pass
+        self._fh.close()
