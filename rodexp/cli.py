@@ -4,6 +4,7 @@
     rodexp estimator=sr1 controller.H=8      # overrides
     rodexp -m seed=0,1,2 hydra/launcher=joblib   # a sweep, jobs in parallel
     rodexp --list                            # what is registered, by kind
+    rodexp --recover RUN_DIR                 # after a SIGKILL: upload what MLflow lacks
 
 Before anything runs, every selected plugin's parameters are checked against its schema, so
 a mistyped key fails at once with its name and the allowed ones.
@@ -156,6 +157,14 @@ def main(argv: list[str] | None = None) -> Any:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in ("--list", "list"):
         return _list(argv[1:])
+    if argv and argv[0] == "--recover":
+        from rodexp.recovery import recover
+
+        if len(argv) != 2:
+            print("usage: rodexp --recover RUN_DIR", file=sys.stderr)
+            return 2
+        print(recover(argv[1]))
+        return 0
     _register_plugin_configs()
 
     @hydra.main(version_base="1.3", config_path=conf_dir(), config_name="config")

@@ -73,6 +73,7 @@ does not satisfy the secant condition (NOTES.md; the tests show both).
 
 from __future__ import annotations
 
+import math
 from enum import StrEnum
 
 import numpy as np
@@ -142,7 +143,15 @@ def check_shapes(J: np.ndarray, u: np.ndarray, y: np.ndarray) -> tuple[np.ndarra
 
 
 def _norm(v: np.ndarray) -> float:
-    """Euclidean norm without overflow or underflow of the squares."""
+    """Euclidean norm without overflow or underflow of the squares.
+
+    Fast path: one dot product when the sum of squares is comfortably inside the float
+    range (the usual case: a control step has to stay well under a millisecond); otherwise
+    scale by the largest entry first.
+    """
+    ss = float(v @ v) if v.ndim == 1 else float(np.vdot(v, v))
+    if 1e-280 < ss < 1e280:
+        return math.sqrt(ss)
     m = float(np.max(np.abs(v))) if v.size else 0.0
     if m == 0.0 or not np.isfinite(m):
         return m
