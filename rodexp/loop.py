@@ -303,11 +303,15 @@ def servo(
         J_new = np.asarray(estimator.update(u_applied, y))
         step_ms += (time.perf_counter() - t_step) * 1e3
         T2 = metrics.t2(y, J_prior, u_applied)
-        if not np.all(np.isfinite(J_new)) or T2 > cfg.divergence_ratio * np.linalg.norm(y) + 1e-12:
+        # an estimate that is not finite or has grown by 1e6 over J_0 is reset at once
+        blown_up = not np.all(np.isfinite(J_new)) or (
+            np.linalg.norm(J_new) > 1e6 * max(np.linalg.norm(J0), 1e-300)
+        )
+        if blown_up or T2 > cfg.divergence_ratio * np.linalg.norm(y) + 1e-12:
             diverging_in_row += 1
         else:
             diverging_in_row = 0
-        if diverging_in_row >= cfg.divergence_patience or not np.all(np.isfinite(J_new)):
+        if diverging_in_row >= cfg.divergence_patience or blown_up:
             n_resets += 1
             diverging_in_row = 0
             if n_resets > cfg.max_estimator_resets:

@@ -114,3 +114,17 @@ def test_failed_run_is_marked_failed_and_keeps_its_data(outputs, fixture_site):
     arts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert "error.txt" in arts and "config.yaml" in arts
     assert "RuntimeError" in run.data.tags["rodexp.error"]
+
+
+@pytest.mark.slow
+def test_dual_arm_deform_runs_end_to_end(shared_outputs):
+    outputs = shared_outputs
+    _run(["backend.layout=dual_arm", "backend.on_infeasible=clamp", "features.p=6",
+          "task.n_targets=5", "task.plots=false"], outputs)
+    _, runs = _runs(outputs, "deform")
+    run = max(runs, key=lambda r: r.info.start_time)
+    assert run.data.params["backend.layout"] == "dual_arm"
+    assert run.info.status == "FINISHED"
+    m = run.data.metrics
+    assert m["n_targets"] == 5 and m["success_rate"] >= 0.6, m
+    assert m["n_infeasible"] == 0  # clipped, not ended

@@ -95,6 +95,8 @@ def _check(s, s_star, J):
     s = np.asarray(s, dtype=float).reshape(-1)
     s_star = np.asarray(s_star, dtype=float).reshape(-1)
     J = np.asarray(J, dtype=float)
+    if not (np.all(np.isfinite(J)) and np.all(np.isfinite(s)) and np.all(np.isfinite(s_star))):
+        raise ValueError("controller input is not finite (NaN or inf in s, s_star or J)")
     if J.ndim != 2 or J.shape[0] != s.shape[0] or s_star.shape != s.shape:
         raise ValueError(
             f"shapes do not match: s {s.shape}, s_star {s_star.shape}, J {J.shape} (need (p, q))"
@@ -157,7 +159,13 @@ class MPC(Plugin):
         if self.cfg.form == "paper":
             M = A * J + np.linalg.pinv(J.T) @ Q
             return np.linalg.pinv(M) @ (B * e)
-        return np.linalg.solve(A * (J.T @ J) + Q, B * (J.T @ e))
+        lhs, rhs = A * (J.T @ J) + Q, B * (J.T @ e)
+        try:
+            return np.linalg.solve(lhs, rhs)
+        except np.linalg.LinAlgError:
+            # Q > 0 makes lhs positive definite in exact arithmetic; a J with entries so
+            # large that Q is lost in rounding can still make it singular: least squares
+            return np.linalg.lstsq(lhs, rhs, rcond=None)[0]
 
 
 @dataclass
