@@ -245,7 +245,9 @@ def servo(
     s = encode(features, c)
     s_hat = s.copy()
     history: dict[str, list[float]] = {
-        k: [] for k in ("T1", "T2", "T3", "u_norm", "e_norm", "saturated", "step_ms")
+        k: [] for k in (
+            "T1", "T2", "T3", "u_norm", "e_norm", "saturated", "step_ms", "extract_ms"
+        )
     }
     centerlines = [c]
     t0 = time.perf_counter()
@@ -284,9 +286,11 @@ def servo(
         n_clamped += int(bool(obs.info.get("clamped", False)))
         n_saturated += int(sat)
         u_since = u_since + np.asarray(obs.info.get("u_applied", u), dtype=float)
-        t_step = time.perf_counter()
+        t_extract = time.perf_counter()
         try:
             c = centerline_of(obs, extractor)
+            t_step = time.perf_counter()
+            extract_ms = (t_step - t_extract) * 1e3
             s_new = encode(features, c)
         except ObservationError as exc:
             n_bad += 1
@@ -329,6 +333,7 @@ def servo(
             "e_norm": float(np.linalg.norm(s_star - s)),
             "saturated": float(sat),
             "step_ms": step_ms,
+            "extract_ms": extract_ms,
         }
         for key, value in row.items():
             history[key].append(value)

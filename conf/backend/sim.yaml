@@ -24,5 +24,26 @@ sample_min_distance_ratio: 0.1
 max_step_m: 0.01             # quasi-static increment limits (larger commands are sub-stepped)
 max_step_rad: 0.05
 on_infeasible: raise         # raise | clamp
-observation: centerline      # only centerline for now (image needs the camera renderer)
+observation: centerline      # centerline (from the model, metres) | image (rendered frame -> extractor)
 solver_tol: 1.0e-9
+camera:                      # used with observation=image (plugins/backends/sim/camera.py)
+  width: 640
+  height: 480
+  focal_px: 510.0
+  position_m: [0.30, 0.15, 1.5]   # above the rod plane, looking down
+  tilt_rad: 0.0
+  rod_thickness_m: 0.012
+  marker_radius_m: 0.015
+  marker_gap_m: 0.01
+  rod_bgr: [40, 40, 40]
+  background_bgr: [225, 225, 225]
+  marker_bgr: [30, 30, 220]       # red markers next to each gripper, as in the experiment
+  occluder_bgr: [200, 185, 160]
+  noise_sigma: 0.0                # difficulty: pixel noise (grey levels)
+  blur_sigma_px: 0.0
+  gain: 1.0
+  offset: 0.0
+  light_gradient: 0.0
+  clutter: 0
+  occlusion: 0.0
+  seed: 0

@@ -62,11 +62,16 @@ def _plain_cfg(node: Any) -> Any:
 
 
 def random_motion_centerlines(
-    backend: Any, n: int, rng: np.random.Generator, max_step_m: float, max_step_rad: float
+    backend: Any, n: int, rng: np.random.Generator, max_step_m: float, max_step_rad: float,
+    extractor: Any = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Centerlines along a random motion through the workspace: random feasible targets
     (``backend.sample_r``) reached quasi-statically in steps of at most the given sizes,
-    every intermediate shape recorded. Returns (C (n, N, 2), R (n, q))."""
+    every intermediate shape recorded. With an ``extractor`` (camera observations) each
+    centerline is extracted from the frame, in pixels, as the servo loop will see it.
+    Returns (C (n, N, 2), R (n, q))."""
+    from rodexp.loop import centerline_of
+
     obs = backend.reset()
     is_ang = np.asarray(backend.dof_is_angular, dtype=bool)
     limits = np.where(is_ang, max_step_rad, max_step_m)
@@ -78,7 +83,7 @@ def random_motion_centerlines(
         n_sub = max(1, int(np.ceil(np.max(np.abs(delta) / limits))))
         for _ in range(n_sub):
             obs = backend.apply(delta / n_sub)
-            C.append(np.asarray(obs.centerline, dtype=float))
+            C.append(centerline_of(obs, extractor))
             R.append(np.asarray(obs.r, dtype=float))
             if len(C) >= n:
                 break
@@ -100,12 +105,41 @@ def _cache_key(cfg: Any, fit: FitSettings, dataset_sha256: str | None = None) ->
     else:
         payload.update({
             "backend": _plain_cfg(cfg.backend),
+            "centerline": _camera_extractor_cfg(cfg),
             "fit_samples": fit.samples,
             "fit_seed": fit.seed,
             "max_linear_step_m": fit.max_linear_step_m,
             "max_angular_step_rad": fit.max_angular_step_rad,
         })
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _camera_extractor_cfg(cfg: Any) -> Any:
+    """The centerline extractor's config when the backend observes images, else None."""
+    backend = cfg.get("backend") or {}
+    if backend.get("observation", "centerline") != "image":
+        return None
+    return _plain_cfg(cfg.get("centerline"))
+
+
+def observation_extractor(ctx: Any) -> Any:
+    """The centerline extractor this run's loop needs: None in the direct path; the
+    ``centerline`` plugin when the backend delivers images (``backend.observation=image``,
+    or a camera backend)."""
+    from rodexp import registry
+
+    backend = ctx.cfg.get("backend") or {}
+    wants_image = backend.get("observation", "centerline") == "image" or bool(
+        backend.get("camera_only", False)
+    )
+    if not wants_image:
+        return None
+    if ctx.cfg.get("centerline") is None:
+        raise registry.PluginConfigError(
+            "backend.observation=image needs a centerline extractor: add centerline=NAME "
+            f"(registered: {', '.join(registry.available('centerline'))})"
+        )
+    return ctx.create("centerline")
 
 
 def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
@@ -154,6 +188,7 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
                 np.random.default_rng(fit.seed),
                 fit.max_linear_step_m,
                 fit.max_angular_step_rad,
+                extractor=observation_extractor(ctx),
             )
         finally:
             backend.close()

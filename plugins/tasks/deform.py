@@ -19,7 +19,12 @@ Logged: per step ``T1``, ``T2`` (a-priori J), ``T3``, ``u_norm``, ``e_norm`` (fo
 target, with step numbers); per target ``target_steps``, ``target_final_T3``,
 ``target_converged`` (step = target index); summary ``steps`` (median over targets),
 ``converged`` (1 if every target converged), ``success_rate``, ``final_T3`` (median),
-``final_rms_m``, ``time_s``. Plots: T3 and |u| over the steps, and the shape progress.
+``final_rms_m`` (``final_rms_px`` with a camera), ``time_s``, ``control_step_ms``. Plots:
+T3 and |u| over the steps, and the shape progress.
+
+With ``backend.observation=image`` the whole vision pipeline runs in the loop: every frame
+goes through the ``centerline`` extractor, the features are fitted on extracted (pixel)
+centerlines, T3 is in pixels and convergence is ``tol_px`` RMS per point.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ import numpy as np
 
 from rodexp import loop, metrics
 from rodexp.interfaces import Plugin
-from rodexp.plugins.tasks.common import FitSettings, fitted_features
+from rodexp.plugins.tasks.common import FitSettings, fitted_features, observation_extractor
 
 
 @dataclass
@@ -40,6 +45,7 @@ class DeformConfig:
     target_seed: int = 0
     target_min_change_rel: float = 0.03
     tol_rel: float = 0.004
+    tol_px: float = 1.5
     max_steps: int = 300
     max_linear_step_m: float = 0.01
     max_angular_step_rad: float = 0.1
@@ -56,17 +62,17 @@ class DeformConfig:
     def validate(self) -> None:
         if self.n_targets < 1:
             raise ValueError(f"n_targets must be >= 1, got {self.n_targets}")
-        if self.tol_rel <= 0:
-            raise ValueError(f"tol_rel must be > 0, got {self.tol_rel}")
+        if self.tol_rel <= 0 or self.tol_px <= 0:
+            raise ValueError(f"tol_rel and tol_px must be > 0, got {self.tol_rel}, {self.tol_px}")
         if self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
         self.servo_config(1.0).validate()
         self.jacobian_init.validate()
 
-    def servo_config(self, rod_length_m: float) -> loop.ServoConfig:
+    def servo_config(self, rod_length_m: float, camera: bool = False) -> loop.ServoConfig:
         return loop.ServoConfig(
             max_steps=self.max_steps,
-            tol=self.tol_rel * rod_length_m,
+            tol=self.tol_px if camera else self.tol_rel * rod_length_m,
             max_linear_step_m=self.max_linear_step_m,
             max_angular_step_rad=self.max_angular_step_rad,
             saturation=self.saturation,
@@ -80,17 +86,22 @@ class DeformConfig:
 
 
 def make_target(backend: Any, rng: np.random.Generator, obs0: Any, min_change: float,
-                attempts: int = 50) -> tuple[np.ndarray, np.ndarray]:
+                attempts: int = 50, extractor: Any = None) -> tuple[np.ndarray, np.ndarray]:
     """Move to a random reachable pose whose shape differs from the start by at least
-    ``min_change`` (RMS per point), record c*, move back. Returns (c*, r*)."""
-    c0 = np.asarray(obs0.centerline, dtype=float)
+    ``min_change`` (RMS per point, in the backend's metres where it knows the centerline),
+    record c* (extracted from the frame when an ``extractor`` is given), move back.
+    Returns (c*, r*)."""
+    c0 = np.asarray(obs0.centerline if obs0.centerline is not None
+                    else loop.centerline_of(obs0, extractor), dtype=float)
     r0 = np.asarray(obs0.r, dtype=float)
     for _ in range(attempts):
         r_star = np.asarray(backend.sample_r(rng), dtype=float)
         obs = backend.move_to(r_star)
-        c_star = np.asarray(obs.centerline, dtype=float)
+        c_ref = np.asarray(obs.centerline if obs.centerline is not None
+                           else loop.centerline_of(obs, extractor), dtype=float)
+        c_star = loop.centerline_of(obs, extractor) if extractor is not None else c_ref
         backend.move_to(r0)
-        if metrics.rms_point_error(c_star, c0) >= min_change:
+        if c_ref.shape == c0.shape and metrics.rms_point_error(c_ref, c0) >= min_change:
             return c_star, r_star
     raise RuntimeError(
         f"no target differing from the start by >= {min_change:.4g} RMS per point in "
@@ -113,42 +124,47 @@ class DeformTask(Plugin):
         backend = ctx.create("backend")
         estimator = ctx.create("estimator")
         controller = ctx.create("controller")
+        extractor = observation_extractor(ctx)
+        ctx.set_tag("rodexp.observation", "image" if extractor is not None else "centerline")
+        unit = "px" if extractor is not None else "m"  # centerline units: T3, final_rms_*
         results = []
         try:
             obs0 = backend.reset(seed=ctx.seed)
             L = float(backend.rod_length_m)
-            servo_cfg = tc.servo_config(L)
-            p = loop.encode(features, loop.centerline_of(obs0)).size
+            servo_cfg = tc.servo_config(L, camera=extractor is not None)
+            p = loop.encode(features, loop.centerline_of(obs0, extractor)).size
             # the target set first: it depends on target_seed and the backend config only,
             # so every job of a sweep servoes to identical targets
             targets = []
             for i in range(tc.n_targets):
                 obs = backend.reset(seed=ctx.seed)
                 rng = np.random.default_rng([tc.target_seed, i])
-                targets.append(make_target(backend, rng, obs, tc.target_min_change_rel * L)[0])
+                targets.append(make_target(backend, rng, obs, tc.target_min_change_rel * L,
+                                           extractor=extractor)[0])
             ctx.log_dict({"c_star": [c.tolist() for c in targets]}, "targets.json")
             for i, c_star in enumerate(targets):
                 obs = backend.reset(seed=ctx.seed)
-                J0, obs = loop.initial_jacobian(backend, features, tc.jacobian_init, p, obs)
+                J0, obs = loop.initial_jacobian(backend, features, tc.jacobian_init, p, obs,
+                                                extractor=extractor)
 
                 def on_step(k, row, _i=i):
                     if _i == 0:
                         ctx.log_metrics(row, step=k)
 
                 res = loop.servo(backend, features, estimator, controller, c_star, servo_cfg,
-                                 obs, J0, on_step=on_step)
+                                 obs, J0, extractor=extractor, on_step=on_step)
                 results.append(res)
                 ctx.log_metrics(
                     {"target_steps": res.steps, "target_final_T3": res.final_T3,
                      "target_converged": float(res.converged),
-                     "target_final_rms_m": res.final_rms},
+                     f"target_final_rms_{unit}": res.final_rms},
                     step=i,
                 )
                 if res.reason not in ("converged", "max_steps"):
                     ctx.log_text(f"target {i}: {res.reason}: {res.message}\n",
                                  f"failures/target_{i}.txt")
                 if i == 0 and tc.plots:
-                    self._plots(ctx, res, c_star)
+                    self._plots(ctx, res, c_star, unit)
                     ctx.log_dict(
                         {"c_star": c_star.tolist(), "history": res.history,
                          "J_final": res.J.tolist()},
@@ -167,9 +183,12 @@ class DeformTask(Plugin):
             "converged": float(conv.all()),
             "success_rate": float(conv.mean()),
             "final_T3": float(np.median([r.final_T3 for r in results])),
-            "final_rms_m": float(np.median([r.final_rms for r in results])),
+            f"final_rms_{unit}": float(np.median([r.final_rms for r in results])),
             "time_s": float(np.sum([r.time_s for r in results])),
             "control_step_ms": float(np.median(step_ms)),
+            "extract_ms": float(np.median(np.concatenate(
+                [r.history["extract_ms"] for r in results if r.history["extract_ms"]]
+                or [np.array([np.nan])]))),
             "n_targets": float(len(results)),
             "n_infeasible": float(reasons.count("infeasible")),
             "n_solver_error": float(reasons.count("solver_error")),
@@ -201,7 +220,7 @@ class DeformTask(Plugin):
         return "\n".join(lines) + "\n"
 
     @staticmethod
-    def _plots(ctx: Any, res: loop.ServoResult, c_star: np.ndarray) -> None:
+    def _plots(ctx: Any, res: loop.ServoResult, c_star: np.ndarray, unit: str = "m") -> None:
         import matplotlib
 
         matplotlib.use("Agg")
@@ -223,6 +242,9 @@ class DeformTask(Plugin):
             c = res.centerlines[j]
             ax.plot(c[:, 0], c[:, 1], color=plt.cm.viridis(j / max(n - 1, 1)), label=f"step {j}")
         ax.plot(c_star[:, 0], c_star[:, 1], "r--", lw=2, label="target c*")
-        ax.set(aspect="equal", xlabel="x (m)", ylabel="y (m)", title="shape progress")
+        if unit == "px":  # image coordinates: v grows downwards
+            ax.invert_yaxis()
+        names = ("u (px)", "v (px)") if unit == "px" else ("x (m)", "y (m)")
+        ax.set(aspect="equal", xlabel=names[0], ylabel=names[1], title="shape progress")
         ax.legend(fontsize=7)
         ctx.log_figure(fig, "plots/shape_progress.png")

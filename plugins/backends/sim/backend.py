@@ -28,13 +28,14 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from rodexp.interfaces import InfeasibleCommandError, Observation, Plugin, SolverError
 
+from .camera import Camera, CameraConfig
 from .rod import RodModel, RodSolution, stiffness_profile
 
 __all__ = ["SimBackend", "LAYOUTS"]
@@ -100,8 +101,12 @@ class SimBackendConfig:
     max_step_m: float = 0.01  # largest quasi-static increment of a position
     max_step_rad: float = 0.05  # largest quasi-static increment of an angle
     on_infeasible: str = "raise"  # raise | clamp
-    observation: str = "centerline"  # only "centerline" for now ("image" needs a camera)
+    # "centerline": the centerline in metres straight from the model (the paper's
+    # simulations); "image": also a rendered BGR frame from ``camera`` that the servo loop
+    # sends through the centerline extractor (the whole vision pipeline in the loop)
+    observation: str = "centerline"
     solver_tol: float = 1e-9
+    camera: CameraConfig = field(default_factory=CameraConfig)
 
     def validate(self) -> None:
         if self.length_m <= 0:
@@ -118,11 +123,11 @@ class SimBackendConfig:
             raise ValueError(
                 f"on_infeasible must be 'raise' or 'clamp', got {self.on_infeasible!r}"
             )
-        if self.observation != "centerline":
+        if self.observation not in ("centerline", "image"):
             raise ValueError(
-                f"observation {self.observation!r} is not supported by the sim backend yet "
-                "(no camera rendering); use observation='centerline'"
+                f"observation must be 'centerline' or 'image', got {self.observation!r}"
             )
+        self.camera.validate()
         for name in ("end0_dofs", "end1_dofs"):
             dofs = getattr(self, name)
             if dofs is not None:
@@ -300,9 +305,20 @@ class SimBackend(Plugin):
     def _obs(self, info: dict) -> Observation:
         info.setdefault("energy_J", self.sol_.energy_J)
         info.setdefault("end_distance_m", self.end_distance_m(self.ends_))
+        image = None
+        if self.cfg.observation == "image":
+            if getattr(self, "camera_", None) is None:
+                self.camera_ = Camera(self.cfg.camera)
+                self._frame_rng = np.random.default_rng(self.cfg.camera.seed)
+            image, cam_info = self.camera_.render(
+                self.sol_.points, self.ends_, rng=self._frame_rng
+            )
+            info["centerline_px_true"] = cam_info.get("centerline_px")
+            info["markers_px"] = cam_info.get("markers_px")
         return Observation(
             r=self.r_from_ends(self.ends_),
             centerline=self.sol_.points.copy(),
+            image=image,
             info=info,
         )
 
@@ -354,7 +370,9 @@ class SimBackend(Plugin):
 
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None) -> Observation:
-        """Rod at the configured start pose (deterministic; ``seed`` is reserved)."""
+        """Rod at the configured start pose (deterministic; ``seed`` is reserved). With
+        ``observation=image`` the camera's noise stream restarts from ``camera.seed``."""
+        self.camera_ = None
         ends = self._start.copy()
         msg = self._violation(self.r_from_ends(ends))
         if msg is not None:
