@@ -128,3 +128,17 @@ def test_dual_arm_deform_runs_end_to_end(shared_outputs):
     m = run.data.metrics
     assert m["n_targets"] == 5 and m["success_rate"] >= 0.6, m
     assert m["n_infeasible"] == 0  # clipped, not ended
+
+
+@pytest.mark.slow
+def test_closed_loop_with_vision_converges(shared_outputs):
+    """backend.observation=image: rendered frames -> SOM -> features -> estimator -> MPC."""
+    outputs = shared_outputs
+    _run(["backend.observation=image", "centerline=som", "task.n_targets=2",
+          "task.fit.samples=800"], outputs)
+    client, runs = _runs(outputs, "deform")
+    run = max(runs, key=lambda r: r.info.start_time)
+    assert run.data.tags["rodexp.observation"] == "image"
+    m = run.data.metrics
+    assert m["success_rate"] == 1.0 and m["final_rms_px"] <= 1.5, m
+    assert m["steps"] < 80

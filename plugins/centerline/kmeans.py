@@ -1,0 +1,118 @@
+"""Centerline ``kmeans``: k-means clustering of the rod's pixels ("CL" in the paper, Sec. 5.1).
+
+The mask's pixels (stride-subsampled to ``max_pixels``) are clustered into ``n_clusters``
+centres (0: ``n_points``). The centres come out unordered; they are ordered
+with the shared MST-backbone ordering (``ordering.order_points``), then the pipeline extends
+the ends to the rod's tips and resamples to ``n_points`` equidistant points.
+
+``backend: numpy`` (default) runs the same Lloyd iterations as scikit-learn's ``lloyd``
+algorithm (assign each pixel to its nearest centre, move each centre to the mean of its
+pixels; an empty cluster keeps its centre) vectorised in NumPy: scikit-learn's per-call
+overhead (input validation, OpenMP thread-pool setup) costs 5-100 ms per frame on a small
+loaded machine, which is more than the clustering itself. ``backend: sklearn`` uses
+``sklearn.cluster.KMeans`` (``minibatch: true``: ``MiniBatchKMeans``) with the same init.
+
+``init: spread`` (default) starts from pixels spread evenly along the pixels' MST chain (the
+same start as the SOM, so one Lloyd run of few iterations converges); ``init: k-means++``
+is scikit-learn's default seeding.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import ordering
+from .pipeline import BaseExtractor, ExtractorConfig
+
+__all__ = ["KMeansConfig", "KMeansExtractor"]
+
+
+@dataclass
+class KMeansConfig(ExtractorConfig):
+    max_pixels: int = 800
+    n_clusters: int = 0  # 0: n_points
+    init: str = "spread"  # spread | k-means++
+    max_iter: int = 10
+    tol: float = 1e-3
+    backend: str = "numpy"  # numpy | sklearn
+    minibatch: bool = False  # sklearn only
+    seed: int = 0
+
+    def validate(self) -> None:
+        super().validate()
+        if self.init not in ("spread", "k-means++"):
+            raise ValueError(f"init {self.init!r} not in ('spread', 'k-means++')")
+        if self.n_clusters != 0 and self.n_clusters < 3:
+            raise ValueError(f"n_clusters must be 0 (= n_points) or >= 3, got {self.n_clusters}")
+        if self.backend not in ("numpy", "sklearn"):
+            raise ValueError(f"backend {self.backend!r} not in ('numpy', 'sklearn')")
+        if self.max_iter < 1:
+            raise ValueError(f"max_iter must be >= 1, got {self.max_iter}")
+
+
+def lloyd(X: np.ndarray, C: np.ndarray, max_iter: int, tol: float) -> tuple[np.ndarray, int]:
+    """Lloyd's k-means. X: (M, 2) data, C: (K, 2) initial centres. Stops when no centre moves
+    by more than ``tol`` x the data's standard deviation. Returns (centres (K, 2), iterations)."""
+    X = np.asarray(X, dtype=np.float64)
+    C = np.array(C, dtype=np.float64, copy=True)
+    K = len(C)
+    X32 = X.astype(np.float32)
+    xu, xv = X32[:, 0, None], X32[:, 1, None]
+    scale = float(np.sqrt(X.var(axis=0).sum())) or 1.0
+    n_it = 0
+    for n_it in range(1, max_iter + 1):  # noqa: B007 - the count is returned
+        C32 = C.astype(np.float32)
+        du = xu - C32[None, :, 0]
+        dv = xv - C32[None, :, 1]
+        lab = np.argmin(du * du + dv * dv, axis=1)
+        cnt = np.bincount(lab, minlength=K).astype(float)
+        ok = cnt > 0
+        new = C.copy()
+        new[ok, 0] = np.bincount(lab, weights=X[:, 0], minlength=K)[ok] / cnt[ok]
+        new[ok, 1] = np.bincount(lab, weights=X[:, 1], minlength=K)[ok] / cnt[ok]
+        shift = float(np.max(np.abs(new - C)))
+        C = new
+        if shift <= tol * scale:
+            break
+    return C, n_it
+
+
+class KMeansExtractor(BaseExtractor):
+    """k-means ("CL") centerline extractor; see the module docstring."""
+
+    Config = KMeansConfig
+
+    def _curve(self, X: np.ndarray, prep: Any, info: dict, frac: float = 1.0) -> np.ndarray:
+        from .som import mst_init
+
+        c = self.cfg
+        k = int(round((c.n_clusters or c.n_points) * frac))
+        Xu = np.unique(X, axis=0) if len(X) < 4 * k else X
+        k = max(3, min(k, len(Xu)))
+        if c.backend == "numpy":
+            if c.init == "spread":
+                C0 = mst_init(Xu, k)
+            else:
+                from sklearn.cluster import kmeans_plusplus
+
+                C0, _ = kmeans_plusplus(Xu, k, random_state=c.seed)
+            C, n_it = lloyd(Xu, C0, c.max_iter, c.tol)
+            info["kmeans_iter"] = n_it
+            return C[ordering.order_points(C)]
+        init = mst_init(Xu, k) if c.init == "spread" else "k-means++"
+        from sklearn.cluster import KMeans, MiniBatchKMeans
+
+        cls = MiniBatchKMeans if c.minibatch else KMeans
+        kw = {"n_init": 1} if not c.minibatch else {"n_init": 1, "batch_size": 1024}
+        km = cls(n_clusters=k, init=init, max_iter=c.max_iter, tol=c.tol,
+                 random_state=c.seed, **kw)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # ConvergenceWarning on duplicate points
+            km.fit(Xu)
+        C = np.asarray(km.cluster_centers_, dtype=float)
+        info["kmeans_iter"] = int(getattr(km, "n_iter_", 0))
+        return C[ordering.order_points(C)]

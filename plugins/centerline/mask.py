@@ -1,0 +1,355 @@
+"""From a frame to the rod's pixels: red markers, ROI, rod mask, relevant components (Sec. 5.1).
+
+Steps for a BGR frame (H, W, 3):
+
+1. **Markers.** HSV segmentation of red (hue <= ``marker_hue_max`` or >= ``marker_hue_min``,
+   saturation >= ``marker_sat_min``, value >= ``marker_val_min``); the centroids of the two
+   largest red blobs of at least ``min_marker_area_px`` pixels are the marker points. Which
+   marker is "first" is decided by the extractor's ``order_from`` rule (pipeline.py).
+2. **ROI.** The markers' bounding box, grown by ``roi_margin_px`` + ``roi_margin_rel`` x the
+   marker distance (``roi: false`` or fewer than two markers: the whole frame). If the rod's
+   pixels then touch an ROI edge that is not an image edge, the rod leaves the ROI (an arch
+   bulging away from the grippers): the mask is recomputed on the whole frame, with the
+   threshold found in the first ROI.
+3. **Rod mask.** ``rod: dark`` (default; a dark rod on a light background): HSV value V
+   below the threshold; ``bright``: above it (light rod, dark background); ``hsv``: inside
+   ``[rod_hsv_low, rod_hsv_high]``. The threshold (``threshold_mode``): ``adaptive``
+   (default) the local mean of V over ``adaptive_block_px`` minus ``adaptive_c`` (plus for
+   ``bright``) -- robust to uneven lighting and gain -- and, in absolute terms, V <=
+   ``value_limit`` (``bright``: >=), so light-coloured lines crossing a dark rod do not join
+   it; ``otsu`` Otsu's threshold of V in the ROI (fails on a lighting gradient when the rod
+   covers only ~1 % of the ROI: it splits the background); ``fixed`` ``threshold``.
+   Red (marker) pixels are removed (``exclude_red``). Then a morphological opening with an
+   elliptic ``open_kernel_px`` kernel (0: none) removes specks.
+4. **Components** (8-connected). ``components: auto``: with two markers, exactly the
+   components that come within ``marker_reach_px`` of a marker (the rod touches its grippers;
+   dark clutter elsewhere is dropped; a rod split once by an occluder keeps both pieces, a
+   piece touching neither marker is lost), except those less than ``min_width_frac`` as
+   thick as the thickest of them (a thin dark line passing a marker). Without markers (or
+   none near them): the largest component plus every other one of at least
+   ``min_component_frac`` x its size (a rod split by an occluder stays whole; a small second
+   blob is dropped).
+   ``largest``: the largest only; ``all``: every component of >= ``min_component_px``.
+
+A binary mask (H, W) input (bool, or uint8 with nonzero = rod) skips steps 1-3; step 4 runs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from rodexp.interfaces import ObservationError
+
+__all__ = ["MaskConfig", "Prepared", "find_markers", "prepare", "select_components"]
+
+
+@dataclass
+class MaskConfig:
+    """Segmentation settings (pixels, OpenCV HSV ranges: H in [0, 180), S and V in [0, 256))."""
+
+    rod: str = "dark"  # dark | bright | hsv
+    threshold_mode: str = "adaptive"  # adaptive | otsu | fixed (on the HSV value V)
+    threshold: int = 128  # fixed only
+    adaptive_block_px: int = 51  # adaptive: rod pixel if V < local mean - adaptive_c (dark)
+    adaptive_c: float = 30.0
+    value_limit: int = 140  # and V <= this (dark) / V >= this (bright); 0 (dark) / 255: off
+    rod_hsv_low: list[int] = field(default_factory=lambda: [0, 0, 0])
+    rod_hsv_high: list[int] = field(default_factory=lambda: [180, 255, 90])
+    exclude_red: bool = True
+    open_kernel_px: int = 3
+    marker_hue_max: int = 10
+    marker_hue_min: int = 170
+    marker_sat_min: int = 100
+    marker_val_min: int = 60
+    min_marker_area_px: int = 8
+    marker_downsample: int = 4  # markers are searched on a frame subsampled by this factor
+    roi: bool = True
+    roi_margin_px: int = 40
+    roi_margin_rel: float = 0.25
+    components: str = "auto"  # auto | largest | all
+    min_component_frac: float = 0.25
+    min_component_px: int = 5
+    marker_reach_px: float = 25.0
+    min_width_frac: float = 0.6  # near-marker components thinner than this x the rod: dropped
+
+    def validate(self) -> None:
+        if self.rod not in ("dark", "bright", "hsv"):
+            raise ValueError(f"mask.rod {self.rod!r} not in ('dark', 'bright', 'hsv')")
+        if self.components not in ("auto", "largest", "all"):
+            raise ValueError(
+                f"mask.components {self.components!r} not in ('auto', 'largest', 'all')"
+            )
+        if self.threshold_mode not in ("adaptive", "otsu", "fixed"):
+            raise ValueError(f"mask.threshold_mode {self.threshold_mode!r} not in "
+                             "('adaptive', 'otsu', 'fixed')")
+        if not 0 <= self.threshold <= 255:
+            raise ValueError(f"mask.threshold must be in [0, 255], got {self.threshold}")
+        if self.adaptive_block_px < 3 or self.adaptive_block_px % 2 == 0:
+            raise ValueError(f"mask.adaptive_block_px must be odd and >= 3, got "
+                             f"{self.adaptive_block_px}")
+        if len(self.rod_hsv_low) != 3 or len(self.rod_hsv_high) != 3:
+            raise ValueError("mask.rod_hsv_low / rod_hsv_high must have 3 values (H, S, V)")
+
+
+@dataclass
+class Prepared:
+    """The rod's pixels and what was found on the way.
+
+    mask: (h, w) bool rod mask of the ROI; offset: (u0, v0) of the ROI's top-left corner in
+    the frame; pixels: (M, 2) float (u, v) frame coordinates of the mask's pixels;
+    markers: (2, 2) marker centroids (u, v) in the frame, or None; info: diagnostics.
+    """
+
+    mask: np.ndarray
+    offset: tuple[int, int]
+    pixels: np.ndarray
+    markers: np.ndarray | None
+    info: dict[str, Any]
+
+
+def _as_input(image: Any) -> tuple[np.ndarray, bool]:
+    a = np.asarray(image)
+    if a.ndim == 2:
+        if a.size == 0:
+            raise ObservationError("empty image (0 pixels)")
+        return a, True
+    if a.ndim == 3 and a.shape[2] == 3:
+        if a.size == 0:
+            raise ObservationError("empty image (0 pixels)")
+        if a.dtype != np.uint8:
+            if not np.all(np.isfinite(a)):
+                raise ObservationError("BGR frame contains NaN or inf")
+            a = np.clip(a, 0, 255).astype(np.uint8)
+        return np.ascontiguousarray(a), False
+    raise ObservationError(
+        f"image must be a binary mask (H, W) or a BGR frame (H, W, 3); got shape {a.shape}"
+    )
+
+
+def _red(hsv: np.ndarray, cfg: MaskConfig) -> np.ndarray:
+    import cv2
+
+    lo1 = np.array([0, cfg.marker_sat_min, cfg.marker_val_min], np.uint8)
+    hi1 = np.array([cfg.marker_hue_max, 255, 255], np.uint8)
+    lo2 = np.array([cfg.marker_hue_min, cfg.marker_sat_min, cfg.marker_val_min], np.uint8)
+    hi2 = np.array([180, 255, 255], np.uint8)
+    return cv2.bitwise_or(cv2.inRange(hsv, lo1, hi1), cv2.inRange(hsv, lo2, hi2))
+
+
+def find_markers(image: np.ndarray, cfg: MaskConfig) -> np.ndarray:
+    """Centroids (k, 2) (u, v) of the (at most two) largest red blobs of the BGR ``image``,
+    largest first.
+
+    For speed the blobs are found on the frame subsampled by ``marker_downsample`` (f,
+    nearest pixel); the centroids are mapped back to full resolution (to within about f / 2
+    px: markers only place the ROI and pick the first end, so that is plenty). A marker must
+    be at least about 2 f px across to be seen."""
+    import cv2
+
+    f = max(1, int(cfg.marker_downsample))
+    H, W = image.shape[:2]
+    small = image
+    if f > 1 and H >= 2 * f and W >= 2 * f:
+        small = cv2.resize(image, (W // f, H // f), interpolation=cv2.INTER_NEAREST)
+    else:
+        f = 1
+    red = _red(cv2.cvtColor(small, cv2.COLOR_BGR2HSV), cfg)
+    n, lab = cv2.connectedComponents(red, connectivity=8)
+    if n <= 1:
+        return np.zeros((0, 2))
+    flat = lab.ravel()
+    areas = np.bincount(flat, minlength=n)[1:] * f * f
+    order = np.argsort(-areas)[:2]
+    keep = order[areas[order] >= cfg.min_marker_area_px]
+    if len(keep) == 0:
+        return np.zeros((0, 2))
+    vv, uu = np.nonzero(np.isin(lab, keep + 1))
+    ll = lab[vv, uu]
+    out = [[uu[ll == k + 1].mean() * f, vv[ll == k + 1].mean() * f] for k in keep]
+    return np.asarray(out, dtype=float).reshape(-1, 2)
+
+
+def select_components(mask: np.ndarray, cfg: MaskConfig, markers: np.ndarray | None = None,
+                      offset: tuple[int, int] = (0, 0)) -> tuple[np.ndarray, dict]:
+    """Keep the rod's connected components of the binary uint8/bool ``mask`` (rules in the
+    module docstring). ``markers`` are frame coordinates; ``offset`` is the mask's top-left
+    corner in the frame. Returns (bool mask, info)."""
+    import cv2
+
+    m8 = mask.astype(np.uint8, copy=False)
+    n, labels = cv2.connectedComponents(m8, connectivity=8)
+    info: dict[str, Any] = {"n_components": int(n - 1)}
+    if n <= 2:
+        return labels > 0, info
+    areas = np.bincount(labels.ravel(), minlength=n).astype(float)
+    areas[0] = 0
+    if cfg.components == "all":
+        keep = np.flatnonzero(areas >= cfg.min_component_px)
+    else:
+        keep = np.zeros(0, int)
+        if cfg.components == "auto" and markers is not None and len(markers) == 2:
+            found = set()
+            r = int(np.ceil(cfg.marker_reach_px))
+            H, W = labels.shape
+            for mu, mv in np.asarray(markers, float) - np.asarray(offset, float):
+                u0, u1 = max(int(mu) - r, 0), min(int(mu) + r + 1, W)
+                v0, v1 = max(int(mv) - r, 0), min(int(mv) + r + 1, H)
+                if u1 <= u0 or v1 <= v0:
+                    continue
+                win = labels[v0:v1, u0:u1]
+                vv, uu = np.mgrid[v0:v1, u0:u1]
+                near = (uu - mu) ** 2 + (vv - mv) ** 2 <= cfg.marker_reach_px**2
+                found.update(int(x) for x in np.unique(win[near & (win > 0)]))
+            keep = np.array(sorted(found), dtype=int)
+        if len(keep) > 1 and cfg.min_width_frac > 0:
+            # a thin line that happens to pass a marker is not the rod: keep components at
+            # least min_width_frac as thick as the thickest one (max of the distance map)
+            from scipy import ndimage
+
+            dt = cv2.distanceTransform(m8, cv2.DIST_L2, 3)
+            half = np.asarray(ndimage.maximum(dt, labels, keep), dtype=float)
+            keep = keep[half >= cfg.min_width_frac * half.max()]
+        near_markers = len(keep) > 0
+        if not near_markers:
+            keep = np.array([int(np.argmax(areas))])
+        if cfg.components == "auto" and not near_markers:
+            big = areas[keep].max()
+            extra = np.flatnonzero(areas >= max(cfg.min_component_frac * big,
+                                                cfg.min_component_px))
+            keep = np.union1d(keep, extra)
+    lut = np.zeros(n, bool)
+    lut[keep] = True
+    info["n_components_kept"] = int(len(keep))
+    return lut[labels], info
+
+
+def _rod_pixels(bgr: np.ndarray, cfg: MaskConfig,
+                thr_fixed: float | None = None) -> tuple[np.ndarray, float]:
+    """Rod mask (uint8 0/255) of a BGR region and the threshold used (nan for ``hsv``)."""
+    import cv2
+
+    hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
+    if cfg.rod == "hsv":
+        m = cv2.inRange(hsv, np.array(cfg.rod_hsv_low, np.uint8),
+                        np.array(cfg.rod_hsv_high, np.uint8))
+        thr = float("nan")
+    else:
+        v = np.ascontiguousarray(hsv[..., 2])
+        kind = cv2.THRESH_BINARY_INV if cfg.rod == "dark" else cv2.THRESH_BINARY
+        if cfg.threshold_mode == "adaptive":
+            c = cfg.adaptive_c if cfg.rod == "dark" else -cfg.adaptive_c
+            m = cv2.adaptiveThreshold(v, 255, cv2.ADAPTIVE_THRESH_MEAN_C, kind,
+                                      cfg.adaptive_block_px, c)
+            thr = float("nan")
+            lim = int(cfg.value_limit)
+            if cfg.rod == "dark" and 0 < lim < 255:
+                m = cv2.bitwise_and(m, cv2.threshold(v, lim, 255, cv2.THRESH_BINARY_INV)[1])
+            elif cfg.rod == "bright" and 0 < lim < 255:
+                m = cv2.bitwise_and(m, cv2.threshold(v, lim - 1, 255, cv2.THRESH_BINARY)[1])
+        elif thr_fixed is not None and np.isfinite(thr_fixed):
+            thr, m = cv2.threshold(v, thr_fixed, 255, kind)
+        elif cfg.threshold_mode == "otsu":
+            thr, m = cv2.threshold(v, 0, 255, kind | cv2.THRESH_OTSU)
+        else:
+            thr, m = cv2.threshold(v, cfg.threshold, 255, kind)
+    if cfg.exclude_red:  # marker pixels are never rod pixels
+        m = cv2.bitwise_and(m, cv2.bitwise_not(_red(hsv, cfg)))
+    k = int(cfg.open_kernel_px)
+    if k > 1:
+        ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, ker)
+    return m, float(thr)
+
+
+def _roi(markers: np.ndarray, shape: tuple[int, int], cfg: MaskConfig) -> tuple[int, ...]:
+    H, W = shape
+    dist = float(np.linalg.norm(markers[1] - markers[0]))
+    g = cfg.roi_margin_px + cfg.roi_margin_rel * dist
+    lo = np.floor(markers.min(axis=0) - g).astype(int)
+    hi = np.ceil(markers.max(axis=0) + g).astype(int)
+    return max(lo[0], 0), max(lo[1], 0), min(hi[0] + 1, W), min(hi[1] + 1, H)
+
+
+def prepare(image: Any, cfg: MaskConfig) -> Prepared:
+    """The rod's pixels of a mask or BGR frame (steps in the module docstring)."""
+    a, is_mask = _as_input(image)
+    info: dict[str, Any] = {"input": "mask" if is_mask else "bgr"}
+    if is_mask:
+        m = a if a.dtype == bool else a != 0
+        keep, cinfo = select_components(m, cfg, None)
+        info.update(cinfo)
+        return Prepared(keep, (0, 0), _pixels(keep, (0, 0)), None, info)
+    H, W = a.shape[:2]
+    markers = find_markers(a, cfg)
+    info["markers_found"] = int(len(markers))
+    markers = markers if len(markers) == 2 else None
+    box = (0, 0, W, H)
+    if cfg.roi and markers is not None:
+        box = _roi(markers, (H, W), cfg)
+    thr = -1.0
+    for attempt in range(2):
+        u0, v0, u1, v1 = box
+        # a regrown ROI keeps the first ROI's (Otsu) threshold: the whole frame's histogram
+        # is less reliable (uneven lighting, clutter)
+        m, thr = _rod_pixels(a[v0:v1, u0:u1], cfg, None if attempt == 0 else thr)
+        keep, cinfo = select_components(m, cfg, markers, (u0, v0))
+        if attempt == 0 and box != (0, 0, W, H) and _touches_inner_edge(keep, box, (H, W)):
+            box = (0, 0, W, H)
+            info["roi_grown"] = True
+            continue
+        break
+    info.update(cinfo)
+    info["threshold"] = thr
+    info["roi"] = tuple(int(x) for x in box)
+    return Prepared(keep, (box[0], box[1]), _pixels(keep, (box[0], box[1])), markers, info)
+
+
+def _touches_inner_edge(keep: np.ndarray, box, shape) -> bool:
+    u0, v0, u1, v1 = box
+    H, W = shape
+    return bool(
+        (u0 > 0 and keep[:, 0].any()) or (v0 > 0 and keep[0, :].any())
+        or (u1 < W and keep[:, -1].any()) or (v1 < H and keep[-1, :].any())
+    )
+
+
+def _pixels(keep: np.ndarray, offset: tuple[int, int]) -> np.ndarray:
+    vv, uu = np.nonzero(keep)
+    return np.column_stack([uu + offset[0], vv + offset[1]]).astype(float)
+
+
+def mask_loops(keep: np.ndarray, min_hole_px: int = 4) -> int:
+    """Number of holes in the rod mask (each closed loop of the rod encloses one)."""
+    import cv2
+
+    if not keep.any():
+        return 0
+    m8 = keep.astype(np.uint8)
+    contours, hier = cv2.findContours(m8, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    if hier is None:
+        return 0
+    n = 0
+    for c, h in zip(contours, hier[0], strict=False):
+        if h[3] >= 0 and cv2.contourArea(c) >= min_hole_px:
+            n += 1
+    return n
+
+
+def fill_small_holes(keep: np.ndarray, max_hole_px: int) -> np.ndarray:
+    """The bool mask with every hole smaller than ``max_hole_px`` pixels filled (speckle in
+    a noisy mask; a loop of the rod encloses a far larger hole)."""
+    import cv2
+
+    m8 = keep.astype(np.uint8)
+    contours, hier = cv2.findContours(m8, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    if hier is None:
+        return keep
+    small = [c for c, h in zip(contours, hier[0], strict=False)
+             if h[3] >= 0 and cv2.contourArea(c) < max_hole_px]
+    if not small:
+        return keep
+    cv2.drawContours(m8, small, -1, 1, -1)
+    return m8 > 0

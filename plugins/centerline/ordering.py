@@ -1,0 +1,364 @@
+"""Ordering, end extension, equidistant resampling and checks of 2-D point chains (pixels).
+
+Pure functions on NumPy arrays, shared by every extractor. Points are (u, v) pixels.
+
+Ordering unordered points (the paper only cites its sorting step, qi2020adaptive; this is our
+own design): build the Euclidean minimum spanning tree of the points, take its *diameter*
+(the longest path between two leaves, found by two tree sweeps) as the backbone, then insert
+every off-backbone point (side twigs that the rod's thickness or noise produce) where it
+lengthens the chain least (cheapest insertion, ends included). For points sampled along one
+open curve the MST is close to the curve itself, so the backbone is the curve in order.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "arc_length",
+    "chain_is_folded",
+    "extend_ends",
+    "join_chains",
+    "order_points",
+    "orient",
+    "polyline_distance",
+    "reference_point",
+    "regularize",
+    "resample",
+    "self_crossings",
+    "spacing_spread",
+]
+
+
+def arc_length(P: np.ndarray) -> np.ndarray:
+    """(K,) cumulative arc length of the polyline P (K, 2), starting at 0."""
+    P = np.asarray(P, dtype=float)
+    seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(seg)])
+
+
+def resample(P: np.ndarray, n: int) -> np.ndarray:
+    """(n, 2) points equidistant in arc length along the polyline P (K, 2), first and last
+    points kept. Duplicate consecutive points are harmless."""
+    P = np.asarray(P, dtype=float)
+    if len(P) == 0:
+        raise ValueError("cannot resample an empty polyline")
+    if len(P) == 1:
+        return np.repeat(P, n, axis=0)
+    s = arc_length(P)
+    if s[-1] <= 0:
+        return np.repeat(P[:1], n, axis=0)
+    t = np.linspace(0.0, s[-1], n)
+    return np.column_stack([np.interp(t, s, P[:, 0]), np.interp(t, s, P[:, 1])])
+
+
+def spacing_spread(P: np.ndarray) -> float:
+    """(max - min) / mean of the consecutive point distances (0 for perfectly equidistant)."""
+    d = np.linalg.norm(np.diff(np.asarray(P, dtype=float), axis=0), axis=1)
+    m = float(d.mean()) if len(d) else 0.0
+    return float((d.max() - d.min()) / m) if m > 0 else 0.0
+
+
+def polyline_distance(Q: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """(M,) distance of each point of Q (M, 2) to the polyline P (K, 2)."""
+    Q = np.asarray(Q, dtype=float).reshape(-1, 2)
+    P = np.asarray(P, dtype=float).reshape(-1, 2)
+    if len(P) == 1:
+        return np.linalg.norm(Q - P[0], axis=1)
+    a = P[:-1]
+    ab = P[1:] - a
+    L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    aq = Q[:, None, :] - a[None, :, :]
+    t = np.clip(np.einsum("mkj,kj->mk", aq, ab) / L2, 0.0, 1.0)
+    d = aq - t[..., None] * ab[None]
+    return np.sqrt(np.min(np.einsum("mkj,mkj->mk", d, d), axis=1))
+
+
+def _distances(X: np.ndarray) -> np.ndarray:
+    dx = X[:, 0, None] - X[None, :, 0]
+    dy = X[:, 1, None] - X[None, :, 1]
+    return np.sqrt(dx * dx + dy * dy)
+
+
+def mst_parents(D: np.ndarray) -> np.ndarray:
+    """Prim's minimum spanning tree on the dense distance matrix D (M, M): parent of each node
+    (-1 for the root, node 0). O(M^2), vectorised per step."""
+    m = len(D)
+    parent = np.full(m, -1, dtype=int)
+    best = D[0].copy()
+    src = np.zeros(m, dtype=int)
+    used = np.zeros(m, bool)
+    used[0] = True
+    best[0] = np.inf
+    for _ in range(m - 1):
+        j = int(np.argmin(best))
+        parent[j] = src[j]
+        used[j] = True
+        best[j] = np.inf
+        closer = (D[j] < best) & ~used
+        best[closer] = D[j][closer]
+        src[closer] = j
+    return parent
+
+
+def _tree_diameter(parent: np.ndarray, D: np.ndarray) -> list[int]:
+    """Node path of the longest path (by length) of the tree given by ``parent``."""
+    m = len(parent)
+    adj: list[list[int]] = [[] for _ in range(m)]
+    for j, p in enumerate(parent):
+        if p >= 0:
+            adj[j].append(int(p))
+            adj[int(p)].append(j)
+
+    def sweep(a: int):
+        dist = np.full(m, -1.0)
+        pred = np.full(m, -1, dtype=int)
+        dist[a] = 0.0
+        stack = [a]
+        while stack:
+            x = stack.pop()
+            for y in adj[x]:
+                if dist[y] < 0:
+                    dist[y] = dist[x] + D[x, y]
+                    pred[y] = x
+                    stack.append(y)
+        return int(np.argmax(dist)), pred
+
+    a, _ = sweep(0)
+    b, pred = sweep(a)
+    path = [b]
+    while path[-1] != a:
+        path.append(int(pred[path[-1]]))
+    return path[::-1]
+
+
+def order_points(X: np.ndarray, insert: bool = True) -> np.ndarray:
+    """Indices that order the unordered points X (M, 2) into one chain (see module doc).
+
+    Returns (M,) a permutation: MST backbone plus cheapest insertion of the other points
+    (``insert=False``: the backbone's indices only)."""
+    X = np.asarray(X, dtype=float)
+    m = len(X)
+    if m <= 2:
+        return np.arange(m)
+    D = _distances(X)
+    path = _tree_diameter(mst_parents(D), D)
+    on = np.zeros(m, bool)
+    on[path] = True
+    rest = np.flatnonzero(~on)
+    if len(rest) and insert:
+        # nearest to the backbone first
+        rest = rest[np.argsort(D[np.ix_(rest, path)].min(axis=1))]
+        chain = list(path)
+        for x in rest:
+            c = np.asarray(chain)
+            inner = D[c[:-1], x] + D[x, c[1:]] - D[c[:-1], c[1:]]
+            k = int(np.argmin(inner))
+            best = inner[k]
+            if D[x, c[0]] < best:
+                chain.insert(0, int(x))
+            elif D[x, c[-1]] < best:
+                chain.append(int(x))
+            else:
+                chain.insert(k + 1, int(x))
+        path = chain
+    return np.asarray(path, dtype=int)
+
+
+def orient(P: np.ndarray, ref_px) -> np.ndarray:
+    """P reversed if its last point is nearer to ``ref_px`` than its first point."""
+    P = np.asarray(P)
+    r = np.asarray(ref_px, dtype=float)
+    if np.linalg.norm(P[-1] - r) < np.linalg.norm(P[0] - r):
+        return P[::-1].copy()
+    return P
+
+
+def reference_point(P: np.ndarray, rule: str, point=None) -> np.ndarray:
+    """The reference an ordered chain P starts from when there are no markers.
+
+    rule ``left`` / ``right`` / ``top`` / ``bottom``: the chain end with the smaller u /
+    larger u / smaller v / larger v; ``point``: ``point`` (u, v) itself."""
+    P = np.asarray(P, dtype=float)
+    a, b = P[0], P[-1]
+    if rule == "point":
+        if point is None:
+            raise ValueError("order_from='point' needs order_from_px = [u, v]")
+        return np.asarray(point, dtype=float)
+    key = {"left": (0, min), "right": (0, max), "top": (1, min), "bottom": (1, max)}
+    if rule not in key:
+        raise ValueError(
+            f"unknown ordering rule {rule!r}; allowed: left, right, top, bottom, point"
+        )
+    axis, pick = key[rule]
+    return a if pick(a[axis], b[axis]) == a[axis] else b
+
+
+def self_crossings(P: np.ndarray) -> int:
+    """Number of crossings between non-adjacent segments of the polyline P (K, 2)."""
+    P = np.asarray(P, dtype=float)
+    if len(P) < 4:
+        return 0
+    A, B = P[:-1], P[1:]
+    d = B - A
+
+    def cross(u, v):
+        return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+    # segment i vs segment j
+    AB_i = d[:, None, :]
+    s1 = cross(AB_i, A[None, :, :] - A[:, None, :])
+    s2 = cross(AB_i, B[None, :, :] - A[:, None, :])
+    AB_j = d[None, :, :]
+    s3 = cross(AB_j, A[:, None, :] - A[None, :, :])
+    s4 = cross(AB_j, B[:, None, :] - A[None, :, :])
+    hit = (s1 * s2 < 0) & (s3 * s4 < 0)
+    k = len(d)
+    iu = np.triu_indices(k, 2)
+    return int(np.count_nonzero(hit[iu]))
+
+
+def chain_is_folded(W: np.ndarray, gap_factor: float = 3.0) -> bool:
+    """True when the node chain W (K, 2) (a trained 1-D SOM) looks folded or tangled: some
+    consecutive gap exceeds ``gap_factor`` x the median gap (+1 px), or the chain crosses
+    itself. Cheap (no ordering); callers then compare against ``order_points``."""
+    W = np.asarray(W, dtype=float)
+    if len(W) < 4:
+        return False
+    g = np.linalg.norm(np.diff(W, axis=0), axis=1)
+    med = float(np.median(g))
+    if med <= 0 or g.max() > gap_factor * med + 1.0:
+        return True
+    return self_crossings(W) > 0
+
+
+def regularize(P: np.ndarray, max_turn_rad: float = np.pi / 2, passes: int = 5,
+               smooth: bool = True) -> np.ndarray:
+    """Smooth an ordered chain P (K, 2) of cluster centres at the scale of its spacing.
+
+    Cluster centres of a rod a few pixels wide can sit side by side, so an ordering may step
+    back and forth; a rod cannot turn by more than ``max_turn_rad`` within one node spacing.
+    Interior points where the chain turns by more than that are dropped (repeated up to
+    ``passes`` times), then (``smooth``) a (1/4, 1/2, 1/4) moving average is applied (ends
+    fixed)."""
+    P = np.asarray(P, dtype=float)
+    cos_max = np.cos(max_turn_rad)
+    for _ in range(passes):
+        if len(P) < 4:
+            break
+        a = P[1:-1] - P[:-2]
+        b = P[2:] - P[1:-1]
+        na = np.linalg.norm(a, axis=1)
+        nb = np.linalg.norm(b, axis=1)
+        cosang = np.einsum("ij,ij->i", a, b) / np.maximum(na * nb, 1e-12)
+        bad = (cosang < cos_max) | (na < 1e-9) | (nb < 1e-9)
+        if not bad.any():
+            break
+        keep = np.ones(len(P), bool)
+        idx = np.flatnonzero(bad) + 1
+        keep[idx[::2]] = False  # drop every other flagged point per pass (neighbours stay)
+        P = P[keep]
+    if smooth and len(P) >= 3:
+        Q = P.copy()
+        Q[1:-1] = 0.25 * P[:-2] + 0.5 * P[1:-1] + 0.25 * P[2:]
+        P = Q
+    return P
+
+
+def extend_ends(P: np.ndarray, pixels: np.ndarray, half_width: float, reach: float) -> np.ndarray:
+    """Move each end of the ordered chain P (K, 2) out to the rod's tip.
+
+    Clustering methods leave the end nodes about half a node spacing inside the rod. For each
+    end: take the mask pixels within ``reach`` of the end point, project them onto the outward
+    end tangent, and move the end to the farthest projection minus ``half_width`` (a rod
+    drawn with a round cap extends half its width beyond the centerline's end). Ends never
+    move inwards."""
+    P = np.array(P, dtype=float, copy=True)
+    if len(P) < 3 or len(pixels) == 0:
+        return P
+    X = np.asarray(pixels, dtype=float)
+    for end, inner in ((0, min(3, len(P) - 1)), (-1, -1 - min(3, len(P) - 1))):
+        e = P[end]
+        t = e - P[inner]
+        n = np.linalg.norm(t)
+        if n <= 1e-9:
+            continue
+        t /= n
+        near = X[np.linalg.norm(X - e, axis=1) <= reach]
+        if len(near) == 0:
+            continue
+        rel = near - e
+        along = rel @ t
+        across = np.abs(rel @ np.array([-t[1], t[0]]))
+        ok = across <= max(half_width * 1.5, 1.5)
+        if not np.any(ok):
+            continue
+        ext = float(along[ok].max()) - half_width
+        if ext > 0:
+            P[end] = e + ext * t
+    return P
+
+
+def join_chains(chains: list[np.ndarray], start=None, end=None,
+                max_exhaustive: int = 4) -> np.ndarray:
+    """Join several ordered polylines into one.
+
+    Without ``start``: begin with the longest piece and repeatedly attach the piece whose end
+    is nearest to either end of the growing chain (reversed as needed). With ``start``
+    (u, v), e.g. the first marker, and up to ``max_exhaustive`` pieces: the order and
+    orientation of the pieces minimising |start - first point| + the gaps between pieces
+    (+ |last point - end| when ``end``, the second marker, is given); a gripper marker
+    lying over the rod's middle cuts it next to the marker, so the nearest piece end alone
+    is ambiguous. More pieces: greedy from the piece with an end nearest ``start``,
+    attaching to the tail only."""
+    import itertools
+
+    pieces = [np.asarray(c, dtype=float) for c in chains if len(c)]
+    if not pieces:
+        raise ValueError("no chain to join")
+    if start is not None and 1 < len(pieces) <= max_exhaustive:
+        st = np.asarray(start, dtype=float)
+        en = None if end is None else np.asarray(end, dtype=float)
+        heads = [(c[0], c[-1]) for c in pieces]
+        best, best_cost = None, np.inf
+        for perm in itertools.permutations(range(len(pieces))):
+            for flips in itertools.product((False, True), repeat=len(pieces)):
+                cost = 0.0
+                prev = st
+                for i, f in zip(perm, flips, strict=True):
+                    a, b = heads[i][::-1] if f else heads[i]
+                    cost += float(np.linalg.norm(a - prev))
+                    prev = b
+                if en is not None:
+                    cost += float(np.linalg.norm(prev - en))
+                if cost < best_cost:
+                    best, best_cost = (perm, flips), cost
+        perm, flips = best
+        return np.vstack([pieces[i][::-1] if f else pieces[i]
+                          for i, f in zip(perm, flips, strict=True)])
+    if start is not None:
+        st = np.asarray(start, dtype=float)
+        d = [min(np.linalg.norm(c[0] - st), np.linalg.norm(c[-1] - st)) for c in pieces]
+        first = pieces.pop(int(np.argmin(d)))
+        chain = orient(first, st)
+        ends_allowed = (True,)
+    else:
+        pieces.sort(key=lambda c: -arc_length(c)[-1])
+        chain = pieces.pop(0)
+        ends_allowed = (False, True)
+    while pieces:
+        best = None
+        for i, c in enumerate(pieces):
+            for at_end in ends_allowed:
+                e = chain[-1] if at_end else chain[0]
+                for rev in (False, True):
+                    cc = c[::-1] if rev else c
+                    # attach cc after the chain (at_end) or before it
+                    d = np.linalg.norm((cc[0] if at_end else cc[-1]) - e)
+                    if best is None or d < best[0]:
+                        best = (d, i, at_end, rev)
+        _, i, at_end, rev = best
+        c = pieces.pop(i)
+        c = c[::-1] if rev else c
+        chain = np.vstack([chain, c]) if at_end else np.vstack([c, chain])
+    return chain

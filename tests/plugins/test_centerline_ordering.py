@@ -1,0 +1,102 @@
+"""Shared ordering / resampling code of the centerline extractors."""
+
+import numpy as np
+import pytest
+
+from rodexp.plugins.centerline import ordering
+
+
+def known_curve(n=60):
+    s = np.linspace(0, 1, n)
+    return np.column_stack([300 * s, 60 * np.sin(2 * np.pi * s)])
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_order_points_recovers_scrambled_curve(seed):
+    P = known_curve()
+    rng = np.random.default_rng(seed)
+    perm = rng.permutation(len(P))
+    X = P[perm] + rng.normal(0, 0.3, size=P.shape)
+    order = ordering.order_points(X)
+    assert sorted(order.tolist()) == list(range(len(P)))
+    recovered = perm[order]
+    if recovered[0] > recovered[-1]:
+        recovered = recovered[::-1]
+    np.testing.assert_array_equal(recovered, np.arange(len(P)))
+
+
+def test_order_points_with_side_points_inserts_them():
+    P = known_curve(40)
+    X = np.vstack([P, P[10] + [0.0, 2.0], P[25] + [0.0, -2.0]])
+    order = ordering.order_points(X)
+    assert len(order) == len(X)
+    chain = X[order]
+    # the chain is not much longer than the curve itself
+    assert ordering.arc_length(chain)[-1] < 1.1 * ordering.arc_length(P)[-1]
+
+
+def test_resample_is_equidistant_and_keeps_ends():
+    P = known_curve(200)
+    Q = ordering.resample(P[np.r_[0:200:7, 199]], 50)
+    assert Q.shape == (50, 2)
+    np.testing.assert_allclose(Q[0], P[0])
+    np.testing.assert_allclose(Q[-1], P[-1])
+    assert ordering.spacing_spread(Q) < 0.05
+
+
+def test_polyline_distance():
+    P = np.array([[0.0, 0.0], [10.0, 0.0]])
+    d = ordering.polyline_distance(np.array([[5.0, 3.0], [-4.0, 3.0], [12.0, 0.0]]), P)
+    np.testing.assert_allclose(d, [3.0, 5.0, 2.0])
+
+
+def test_self_crossings():
+    t = np.linspace(0.2, 2 * np.pi + 1.0, 80)  # passes the origin twice, inside the chain
+    eight = np.column_stack([np.sin(t), np.sin(t) * np.cos(t)])
+    assert ordering.self_crossings(eight) >= 1
+    assert ordering.self_crossings(known_curve()) == 0
+
+
+def test_reference_point_rules():
+    P = np.array([[10.0, 5.0], [3.0, 8.0], [1.0, 20.0]])
+    np.testing.assert_array_equal(ordering.reference_point(P, "left"), P[-1])
+    np.testing.assert_array_equal(ordering.reference_point(P, "right"), P[0])
+    np.testing.assert_array_equal(ordering.reference_point(P, "top"), P[0])
+    np.testing.assert_array_equal(ordering.reference_point(P, "point", [0, 0]), [0, 0])
+    with pytest.raises(ValueError, match="allowed"):
+        ordering.reference_point(P, "middle")
+    np.testing.assert_array_equal(ordering.orient(P, [1.0, 19.0]), P[::-1])
+
+
+def test_join_chains_orders_pieces():
+    P = known_curve(90)
+    pieces = [P[60:][::-1], P[:30], P[30:60]]
+    J = ordering.join_chains(pieces)
+    if np.linalg.norm(J[0] - P[0]) > np.linalg.norm(J[-1] - P[0]):
+        J = J[::-1]
+    np.testing.assert_allclose(J, P)
+
+
+def test_extend_ends_reaches_the_tip():
+    # a 5 px wide horizontal band from u = 0 to 100; chain ends 6 px inside
+    uu, vv = np.meshgrid(np.arange(0, 101), np.arange(-2, 3))
+    pix = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
+    chain = np.column_stack([np.linspace(6, 94, 12), np.zeros(12)])
+    E = ordering.extend_ends(chain, pix, half_width=2.5, reach=20.0)
+    assert E[0, 0] == pytest.approx(2.5) and E[-1, 0] == pytest.approx(97.5)
+
+
+def test_regularize_removes_back_and_forth():
+    P = np.column_stack([np.arange(20.0), np.zeros(20)])
+    Z = P.copy()
+    Z[[7, 8]] = Z[[8, 7]]  # a local swap: the chain steps back
+    R = ordering.regularize(Z)
+    assert np.all(np.diff(R[:, 0]) > 0)
+
+
+def test_chain_is_folded():
+    P = known_curve(50)
+    assert not ordering.chain_is_folded(P)
+    F = P.copy()
+    F[20:30] = F[20:30][::-1]
+    assert ordering.chain_is_folded(F)
