@@ -6,7 +6,7 @@ defaults:
   - task: deform
   - backend: sim
   - centerline: null       # only used when backend.observation=image
-  - features: pca
+  - features: dae          # the paper's autoencoder (features=pca for the baseline)
   - estimator: r1
   - controller: mpc
   - _self_

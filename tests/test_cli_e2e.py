@@ -62,7 +62,7 @@ def test_default_deform_converges_and_is_tracked(shared_outputs):
     assert m["final_rms_m"] <= 0.004 * 0.8 + 1e-12
     p = run.data.params
     assert p["task.name"] == "deform" and p["estimator.name"] == "r1"
-    assert p["controller.name"] == "mpc" and p["features.name"] == "pca"
+    assert p["controller.name"] == "mpc" and p["features.name"] == "dae"
     history = client.get_metric_history(run.info.run_id, "T3")
     steps = [h.step for h in history]
     assert steps == list(range(1, int(m["steps"]) + 1))

@@ -29,7 +29,7 @@ def test_conf_dir_is_packaged():
 def test_default_config_composes_and_validates():
     cfg = _compose([])
     assert cfg.task.name == "deform" and cfg.backend.name == "sim"
-    assert cfg.features.name == "pca" and cfg.estimator.name == "r1"
+    assert cfg.features.name == "dae" and cfg.estimator.name == "r1"
     assert cfg.controller.name == "mpc"
     validated = cli.validate(cfg)
     assert set(validated) >= {"task", "backend", "features", "estimator", "controller"}
