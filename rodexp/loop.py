@@ -139,10 +139,29 @@ def saturate(
     raise ValueError(f"saturation mode {mode!r} not in ('scale', 'clip')")
 
 
-def centerline_of(obs: Observation, extractor: Any = None) -> np.ndarray:
-    """The observation's centerline: from the backend directly, or extracted from its image."""
+def centerline_of(
+    obs: Observation, extractor: Any = None, previous: np.ndarray | None = None
+) -> np.ndarray:
+    """The observation's centerline: from the backend directly, or extracted from its image.
+
+    With an image, the extractor orders the points from the end nearest
+    ``obs.info["reference_px"]`` when the backend provides it (where gripper 0's marker
+    is); and when ``previous`` (the last centerline) is given, a result that matches the
+    previous one better reversed is reversed: the two ends cannot swap between frames.
+    """
     if extractor is not None and obs.image is not None:
-        c = np.asarray(extractor.extract(obs.image), dtype=float)
+        ref = obs.info.get("reference_px") if obs.info else None
+        if ref is not None:
+            try:
+                raw = extractor.extract(obs.image, reference_px=ref)
+            except TypeError:  # an extractor without the optional argument
+                raw = extractor.extract(obs.image)
+        else:
+            raw = extractor.extract(obs.image)
+        c = np.asarray(raw, dtype=float)
+        if previous is not None and np.shape(previous) == c.shape:
+            if np.linalg.norm(c[::-1] - previous) < np.linalg.norm(c - previous):
+                c = c[::-1].copy()
     elif obs.centerline is not None:
         c = np.asarray(obs.centerline, dtype=float)
     else:
@@ -194,13 +213,15 @@ def initial_jacobian(
     while len(moves) < n_moves:
         d = rng.normal(size=q)
         moves.append(d / np.abs(d).max())
-    s_prev = encode(features, centerline_of(obs, extractor))
+    c_prev = centerline_of(obs, extractor)
+    s_prev = encode(features, c_prev)
     U, Y = [], []
     total = np.zeros(q)
     for d in moves:
         u = d * amp
         obs = backend.apply(u)
-        s = encode(features, centerline_of(obs, extractor))
+        c_prev = centerline_of(obs, extractor, previous=c_prev)
+        s = encode(features, c_prev)
         U.append(u)
         Y.append(s - s_prev)
         s_prev = s
@@ -288,7 +309,7 @@ def servo(
         u_since = u_since + np.asarray(obs.info.get("u_applied", u), dtype=float)
         t_extract = time.perf_counter()
         try:
-            c = centerline_of(obs, extractor)
+            c = centerline_of(obs, extractor, previous=c)
             t_step = time.perf_counter()
             extract_ms = (t_step - t_extract) * 1e3
             s_new = encode(features, c)

@@ -83,7 +83,7 @@ def random_motion_centerlines(
         n_sub = max(1, int(np.ceil(np.max(np.abs(delta) / limits))))
         for _ in range(n_sub):
             obs = backend.apply(delta / n_sub)
-            C.append(centerline_of(obs, extractor))
+            C.append(centerline_of(obs, extractor, previous=C[-1] if C else None))
             R.append(np.asarray(obs.r, dtype=float))
             if len(C) >= n:
                 break
@@ -116,10 +116,14 @@ def _cache_key(cfg: Any, fit: FitSettings, dataset_sha256: str | None = None) ->
 
 def _camera_extractor_cfg(cfg: Any) -> Any:
     """The centerline extractor's config when the backend observes images, else None."""
+    from rodexp import registry
+
     backend = cfg.get("backend") or {}
-    if backend.get("observation", "centerline") != "image":
-        return None
-    return _plain_cfg(cfg.get("centerline"))
+    image = backend.get("observation", "centerline") == "image" or (
+        backend.get("name") and getattr(registry.get_class("backend", backend["name"]),
+                                        "observes_images", False)
+    )
+    return _plain_cfg(cfg.get("centerline")) if image else None
 
 
 def observation_extractor(ctx: Any) -> Any:
@@ -129,9 +133,11 @@ def observation_extractor(ctx: Any) -> Any:
     from rodexp import registry
 
     backend = ctx.cfg.get("backend") or {}
-    wants_image = backend.get("observation", "centerline") == "image" or bool(
-        backend.get("camera_only", False)
-    )
+    wants_image = backend.get("observation", "centerline") == "image"
+    if not wants_image and backend.get("name"):
+        # a backend that only sees through a camera (ur5) says so on its class
+        wants_image = bool(getattr(registry.get_class("backend", backend["name"]),
+                                   "observes_images", False))
     if not wants_image:
         return None
     if ctx.cfg.get("centerline") is None:

@@ -127,6 +127,8 @@ class DeformTask(Plugin):
         extractor = observation_extractor(ctx)
         ctx.set_tag("rodexp.observation", "image" if extractor is not None else "centerline")
         unit = "px" if extractor is not None else "m"  # centerline units: T3, final_rms_*
+        if hasattr(backend, "set_record_dir"):  # real or simulated cell: keep the frames
+            backend.set_record_dir(ctx.run_dir / "recording")
         results = []
         try:
             obs0 = backend.reset(seed=ctx.seed)

@@ -315,6 +315,9 @@ class SimBackend(Plugin):
             )
             info["centerline_px_true"] = cam_info.get("centerline_px")
             info["markers_px"] = cam_info.get("markers_px")
+            # gripper 0's marker, roughly known from the robot: the extractor orders the
+            # centerline from the end nearest to it
+            info["reference_px"] = np.asarray(cam_info["markers_px"])[0]
         return Observation(
             r=self.r_from_ends(self.ends_),
             centerline=self.sol_.points.copy(),
