@@ -134,7 +134,7 @@ def test_dual_arm_deform_runs_end_to_end(shared_outputs):
 def test_closed_loop_with_vision_converges(shared_outputs):
     """backend.observation=image: rendered frames -> SOM -> features -> estimator -> MPC."""
     outputs = shared_outputs
-    _run(["backend.observation=image", "centerline=som", "task.n_targets=2",
+    _run(["backend.observation=image", "centerline=som", "features=pca", "task.n_targets=2",
           "task.fit.samples=800"], outputs)
     client, runs = _runs(outputs, "deform")
     run = max(runs, key=lambda r: r.info.start_time)
@@ -142,3 +142,23 @@ def test_closed_loop_with_vision_converges(shared_outputs):
     m = run.data.metrics
     assert m["success_rate"] == 1.0 and m["final_rms_px"] <= 1.5, m
     assert m["steps"] < 80
+
+
+@pytest.mark.slow
+def test_ur5_simulated_cell_servoes_through_the_ur5_code_path(shared_outputs):
+    """backend=ur5 (simulated cell: sim rod behind the arm and camera interfaces that wrap
+    ur_rtde and OpenCV): rendered frames -> SOM -> PCA -> R1 -> MPC -> SafetyLayer -> speedL."""
+    outputs = shared_outputs
+    _run(["backend=ur5", "centerline=som", "features=pca", "features.p=6",
+          "backend.on_infeasible=clamp", "task.n_targets=5", "task.fit.samples=1500",
+          "task.target_min_change_rel=0.01", "backend.sample_max_distance_ratio=0.8"], outputs)
+    client, runs = _runs(outputs, "deform")
+    run = max(runs, key=lambda r: r.info.start_time)
+    assert run.data.params["backend.name"] == "ur5" and run.info.status == "FINISHED"
+    m = run.data.metrics
+    # measured: 2 of 5 targets converge to <= 1.5 px RMS; the others stall at the arms'
+    # workspace boxes (clamped), see the UR5 closing note
+    assert m["success_rate"] >= 0.4 and m["n_targets"] == 5, m
+    arts = {a.path for a in client.list_artifacts(run.info.run_id)}
+    assert "recording" not in arts  # recordings stay in the run folder (large)
+    assert (Path(run.data.tags["rodexp.run_dir"]) / "recording").is_dir()
