@@ -146,7 +146,7 @@ class ValidateJacobianTask(Plugin):
         rows = sorted(
             runs, key=lambda r: r.data.metrics.get("T2_mean", float("inf"))
         )
-        lines = ["| estimator | mean T1 | mean T2 | mean T2/|y| | max T2 | skipped |",
+        lines = ["| estimator | mean T1 | mean T2 | mean T2 / norm(y) | max T2 | skipped |",
                  "|---|---|---|---|---|---|"]
         for r in rows:
             m = r.data.metrics
