@@ -17,7 +17,6 @@ backend:
   layout: paper_sim
 features:
   p: 4
-  progress: false
 task:
   n_targets: 100
   target_seed: 2021

@@ -23,7 +23,6 @@ backend:
   on_infeasible: clamp
 features:
   p: 6
-  progress: false
 task:
   n_targets: 100
   target_seed: 2021
