@@ -12,6 +12,9 @@ defaults:
   - _self_
 
 seed: 0
+# Set to a summary metric (or an arithmetic expression of them) to make each job return that
+# float, e.g. for an Optuna sweep (conf/experiment/tune_mpc.yaml); null: the summary dict.
+optimize_metric: null
 
 hydra:
   run:

@@ -8,6 +8,12 @@
 
 Before anything runs, every selected plugin's parameters are checked against its schema, so
 a mistyped key fails at once with its name and the allowed ones.
+
+In a multirun a job that raises is marked FAILED in MLflow and the other jobs go on; the
+command then exits with status 1. ``optimize_metric`` (a summary metric's name or an
+arithmetic expression of them; e.g. in an Optuna sweep, see docs/sweeps.md) makes each job
+return a float instead of the summary dict (a failed job or a non-finite value raises: a
+failed Optuna trial).
 """
 
 from __future__ import annotations
@@ -86,6 +92,9 @@ def run(cfg: Any) -> dict[str, float]:
         print(f"[rodexp] config error: {exc}", file=sys.stderr)
         raise
     hc = HydraConfig.get() if HydraConfig.initialized() else None
+    from hydra.types import RunMode
+
+    multirun = hc is not None and hc.mode == RunMode.MULTIRUN
     run_dir = Path(hc.runtime.output_dir) if hc is not None else tracking.output_root(cfg) / "run"
     tracker = tracking.start_run(cfg, run_dir, hc)
     ctx = tracking.RunContext(cfg, run_dir, tracker)
@@ -104,6 +113,7 @@ def run(cfg: Any) -> dict[str, float]:
     except ValueError:  # not the main thread (some launchers)
         previous = None
     status = "FAILED"
+    failure: Exception | None = None
     try:
         task = ctx.create("task")
         summary = task.run(ctx) or {}
@@ -113,6 +123,11 @@ def run(cfg: Any) -> dict[str, float]:
         status = "KILLED"
         tracking.failure_artifact(tracker, exc)
         raise
+    except Exception as exc:
+        tracking.failure_artifact(tracker, exc)
+        if not multirun:
+            raise
+        failure = exc  # a sweep goes on with its other jobs (Hydra would stop after the batch)
     except BaseException as exc:
         tracking.failure_artifact(tracker, exc)
         raise
@@ -121,8 +136,65 @@ def run(cfg: Any) -> dict[str, float]:
             signal.signal(signal.SIGTERM, previous)
         tracker.terminate(status)
         print(f"[rodexp] run {tracker.run_id} {status}", flush=True)
+    if failure is not None:
+        import traceback
+
+        traceback.print_exception(failure, file=sys.stderr)
+        print(f"[rodexp] job #{hc.job.num} FAILED ({type(failure).__name__}: {failure}); "
+              "the other jobs go on", file=sys.stderr, flush=True)
+        return {"status": "FAILED", "error": f"{type(failure).__name__}: {failure}"}
     _print_summary(cfg, summary, run_dir, tracker)
     return summary
+
+
+def objective(cfg: Any, summary: dict[str, Any]) -> Any:
+    """What the Hydra task function returns: the summary dict, or with ``optimize_metric``
+    set a float: that summary metric, or an arithmetic expression of summary metrics such as
+    ``steps + 300 * (1 - success_rate)``. If the job failed, or the value is missing or not
+    finite, this raises (after the job's run is closed): Hydra records the job as failed and
+    an Optuna sweeper marks the trial failed and goes on (``max_failure_rate``)."""
+    import math
+
+    expr = cfg.get("optimize_metric") if hasattr(cfg, "get") else None
+    if not expr:
+        return summary
+    if summary.get("status") == "FAILED":
+        raise RuntimeError(f"job failed, no objective: {summary.get('error')}")
+    try:
+        value = float(_evaluate(str(expr), summary))
+    except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
+        raise ValueError(f"optimize_metric {expr!r}: {exc} (summary keys: "
+                         f"{', '.join(sorted(summary))})") from None
+    if not math.isfinite(value):
+        raise ValueError(f"optimize_metric {expr!r} = {value} (not finite)")
+    return value
+
+
+def _evaluate(expr: str, values: dict[str, Any]) -> float:
+    """Evaluate +, -, *, /, ** and parentheses over numbers and names from ``values``."""
+    import ast
+    import operator
+
+    ops = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
+           ast.Div: operator.truediv, ast.Pow: operator.pow, ast.USub: operator.neg,
+           ast.UAdd: operator.pos}
+
+    def ev(node: ast.AST) -> float:
+        if isinstance(node, ast.Expression):
+            return ev(node.body)
+        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)):
+            return float(node.value)
+        if isinstance(node, ast.Name):
+            if node.id not in values:
+                raise KeyError(f"no metric {node.id!r} in the summary")
+            return float(values[node.id])
+        if isinstance(node, ast.BinOp) and type(node.op) in ops:
+            return ops[type(node.op)](ev(node.left), ev(node.right))
+        if isinstance(node, ast.UnaryOp) and type(node.op) in ops:
+            return ops[type(node.op)](ev(node.operand))
+        raise ValueError(f"unsupported expression element {ast.dump(node)[:60]}")
+
+    return ev(ast.parse(expr, mode="eval"))
 
 
 def _is_number(v: Any) -> bool:
@@ -169,10 +241,16 @@ def main(argv: list[str] | None = None) -> Any:
 
     @hydra.main(version_base="1.3", config_path=conf_dir(), config_name="config")
     def _app(cfg: Any) -> Any:
-        return run(cfg)
+        return objective(cfg, run(cfg))
+
+    from rodexp import tracking
 
     sys.argv = [sys.argv[0], *argv]
-    return _app()
+    tracking.LAST_SWEEP.clear()
+    result = _app()
+    if tracking.LAST_SWEEP.get("n_failed"):
+        raise SystemExit(1)  # a multirun with failed jobs (all jobs ran; see the parent run)
+    return result
 
 
 if __name__ == "__main__":  # pragma: no cover

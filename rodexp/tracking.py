@@ -28,13 +28,22 @@ Sweeps
 launching process, by the Hydra callback :class:`SweepCallback` before any job starts, and
 its id is written to ``<sweep dir>/mlflow_parent.json``; every job (also in the joblib
 launcher's worker processes) reads it, so there is no race and no collision.
+
+Every job's run is tagged ``rodexp.sweep_id`` (the parent's run id: unique per launch, also
+when a sweep is rerun into the same ``hydra.sweep.dir``), ``rodexp.sweep_dir``,
+``rodexp.job_num`` and ``rodexp.overrides``. A job that raises is marked FAILED and the other
+jobs go on (:func:`rodexp.cli.run`); at the end the parent is FINISHED, or FAILED with the
+number of failed jobs in its tag ``rodexp.n_failed`` (also if the sweep itself dies: an
+``atexit`` hook closes a parent that was left open).
 """
 
 from __future__ import annotations
 
+import atexit
 import json
 import math
 import os
+import sys
 import time
 import traceback
 from collections.abc import Iterable, Mapping
@@ -51,6 +60,9 @@ TAG_JOB = "rodexp.job_num"
 TAG_OVERRIDES = "rodexp.overrides"
 TAG_TASK = "rodexp.task"
 TAG_KIND = "rodexp.run_kind"
+TAG_SWEEP_ID = "rodexp.sweep_id"
+# the outcome of the last multirun of this process (read by rodexp.cli.main for the exit code)
+LAST_SWEEP: dict[str, Any] = {}
 
 
 def output_root(cfg: Any = None) -> Path:
@@ -340,6 +352,17 @@ def read_parent(sweep_dir: str | Path) -> str | None:
     return json.loads(path.read_text()).get("run_id")
 
 
+def _close_parent_if_open(uri: str, run_id: str) -> None:
+    """atexit: a sweep that died before ``on_multirun_end`` leaves no RUNNING parent."""
+    try:
+        client = _client(uri)
+        if client.get_run(run_id).info.status == "RUNNING":
+            client.set_tag(run_id, "rodexp.error", "the sweep ended before all jobs reported")
+            client.set_terminated(run_id, "FAILED")
+    except Exception:  # noqa: BLE001 - best effort at interpreter exit
+        pass
+
+
 def _experiment_name(cfg: Any) -> str:
     try:
         return str(cfg.task.name)
@@ -381,9 +404,15 @@ class SweepCallback(_callback_base()):  # type: ignore[misc]
                 TAG_TASK: _experiment_name(config),
             },
         )
+        run_id = run.info.run_id
+        _retry(client.set_tag, run_id, TAG_SWEEP_ID, run_id)
         (sweep_dir / PARENT_FILE).write_text(
-            json.dumps({"run_id": run.info.run_id, "experiment_id": exp_id, "tracking_uri": uri})
+            json.dumps({"run_id": run_id, "experiment_id": exp_id, "tracking_uri": uri,
+                        "sweep_id": run_id})
         )
+        LAST_SWEEP.clear()
+        LAST_SWEEP.update({"parent_run_id": run_id, "n_failed": None})
+        atexit.register(_close_parent_if_open, uri, run_id)
         print(f"[rodexp] sweep {sweep_dir} -> MLflow parent run {run.info.run_id}", flush=True)
 
     def on_multirun_end(self, config: Any, **kwargs: Any) -> None:
@@ -392,14 +421,20 @@ class SweepCallback(_callback_base()):  # type: ignore[misc]
         if parent is None:
             return
         client = _client(tracking_uri(output_root(config)))
-        info = json.loads((sweep_dir / PARENT_FILE).read_text())
+        # every experiment: a sweep over task=... puts its jobs in several experiments
+        exp_ids = [e.experiment_id for e in client.search_experiments()]
         children = client.search_runs(
-            [info["experiment_id"]], filter_string=f"tags.mlflow.parentRunId = '{parent}'"
+            exp_ids, filter_string=f"tags.mlflow.parentRunId = '{parent}'", max_results=50000
         )
         statuses = [r.info.status for r in children]
         n_failed = sum(s != "FINISHED" for s in statuses)
         client.set_tag(parent, "rodexp.n_jobs", len(statuses))
         client.set_tag(parent, "rodexp.n_failed", n_failed)
+        LAST_SWEEP.update({"parent_run_id": parent, "n_jobs": len(statuses),
+                           "n_failed": n_failed})
+        if n_failed:
+            print(f"[rodexp] sweep: {n_failed} of {len(statuses)} jobs did not finish "
+                  f"(MLflow parent run {parent} marked FAILED)", file=sys.stderr, flush=True)
         try:
             self._summarize(config, client, parent, sweep_dir, children)
         finally:
@@ -451,6 +486,7 @@ def start_run(cfg: Any, run_dir: Path, hydra_cfg: Any | None) -> Tracker:
             parent = read_parent(sweep_dir)
             if parent:
                 tags["mlflow.parentRunId"] = parent
+                tags[TAG_SWEEP_ID] = parent
             run_name = f"{exp_name} #{hydra_cfg.job.num}" + (
                 f" {' '.join(overrides)}" if overrides else ""
             )

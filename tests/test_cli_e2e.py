@@ -119,7 +119,7 @@ def test_failed_run_is_marked_failed_and_keeps_its_data(outputs, fixture_site):
 @pytest.mark.slow
 def test_dual_arm_deform_runs_end_to_end(shared_outputs):
     outputs = shared_outputs
-    _run(["backend.layout=dual_arm", "backend.on_infeasible=clamp", "features.p=6",
+    _run(["backend.layout=dual_arm", "backend.on_infeasible=clamp", "features=pca", "features.p=6",
           "task.n_targets=5", "task.plots=false"], outputs)
     _, runs = _runs(outputs, "deform")
     run = max(runs, key=lambda r: r.info.start_time)
@@ -149,7 +149,8 @@ def test_ur5_simulated_cell_servoes_through_the_ur5_code_path(shared_outputs):
     """backend=ur5 (simulated cell: sim rod behind the arm and camera interfaces that wrap
     ur_rtde and OpenCV): rendered frames -> SOM -> PCA -> R1 -> MPC -> SafetyLayer -> speedL."""
     outputs = shared_outputs
-    _run(["backend=ur5", "centerline=som", "features=pca", "features.p=6",
+    _run(["backend=ur5", "backend.control_period_s=1.0", "centerline=som", "features=pca",
+          "features.p=6",
           "backend.on_infeasible=clamp", "task.n_targets=5", "task.fit.samples=1500",
           "task.target_min_change_rel=0.01", "backend.sample_max_distance_ratio=0.8"], outputs)
     client, runs = _runs(outputs, "deform")

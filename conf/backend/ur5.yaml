@@ -8,7 +8,7 @@ name: ur5
 cell: simulated
 dry_run: false                # everything but motion: speed commands are logged, never sent
 rod_length_m: 0.8             # tolerances and the gripper-distance rule
-control_period_s: 1.0       # s; at 0.01 m/s this allows the deform task's 0.01 m per step
+control_period_s: 0.5         # s; u is sent as speedL(u / period) for one period. At 0.01 m/s, 0.5 s allows 5 mm per step: use 1.0 with deform's 0.01 m steps
 acceleration_mps2: 0.25       # speedL acceleration
 stop_deceleration_mps2: 1.0   # speedStop deceleration
 stop_each_step: true          # speedStop after each period: no motion while the PC computes

@@ -5,10 +5,10 @@
 #   rodexp -m +experiment=tune_mpc estimator=r1 hydra.sweeper.n_trials=100
 # Needs `pip install hydra-optuna-sweeper` (works with hydra-core 1.3.8; it pins optuna 2.10).
 # Each trial is an MLflow run under one parent; the sweep folder's optimization_results.yaml
-# has the best gains. Objective (minimised): steps to converge with each unconverged target
-# costing max_steps, so a controller that "wins" by failing fast is not rewarded:
-#   steps_median_converged + 300 * (1 - success_rate)
-# (a trial where no target converges gives NaN: Optuna records it as failed and goes on).
+# has the best gains. Objective (minimised): the median steps over the targets plus the step
+# budget (max_steps) times the share of targets not reached, so a controller that "wins" by
+# failing fast is not rewarded:   steps + 300 * (1 - success_rate)
+# (a trial whose job fails is recorded by Optuna as failed; the study goes on).
 # The tuning targets (target_seed 7) differ from the evaluation set of paper_table2 (2021):
 # check tuned gains there, e.g. rodexp -m +experiment=paper_table2 controller.H=... .
 defaults:
@@ -19,7 +19,7 @@ defaults:
   - override /controller: mpc
   - override /hydra/sweeper: tune_tpe
 
-optimize_metric: steps_median_converged + 300 * (1 - success_rate)
+optimize_metric: steps + 300 * (1 - success_rate)
 
 backend:
   layout: paper_sim

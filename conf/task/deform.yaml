@@ -4,6 +4,7 @@ n_targets: 1
 target_seed: 0
 target_min_change_rel: 0.03   # a target differs from the start by >= 3% of L RMS per point
 tol_rel: 0.004                # converged when the RMS point error <= 0.4% of the rod length
+tol_px: 1.5                   # ... or <= 1.5 px with a camera (backend.observation=image, ur5)
 max_steps: 300
 max_linear_step_m: 0.01       # the paper's saturation, per step and DOF
 max_angular_step_rad: 0.1

@@ -47,8 +47,8 @@ def test_registry_creates_both_layouts():
 
 
 def test_config_errors_are_clear():
-    with pytest.raises(ValueError, match="observation 'image' is not supported"):
-        SimBackend(observation="image")
+    with pytest.raises(ValueError, match="observation must be 'centerline' or 'image'"):
+        SimBackend(observation="video")
     with pytest.raises(ValueError, match="unknown layout"):
         SimBackend(layout="tri_arm")
     with pytest.raises(ValueError, match="on_infeasible"):

@@ -136,7 +136,7 @@ class UR5Config:
     cell: str = "simulated"  # simulated | real | replay
     dry_run: bool = False
     rod_length_m: float = 0.8
-    control_period_s: float = 1.0  # 0.01 m/s x 1 s = the deform task's 0.01 m per step
+    control_period_s: float = 0.5
     acceleration_mps2: float = 0.25  # speedL acceleration
     stop_deceleration_mps2: float = 1.0  # speedStop deceleration
     stop_each_step: bool = True  # speedStop after every period (no motion while computing)

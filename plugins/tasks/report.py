@@ -1,0 +1,559 @@
+"""Task ``report``: the paper's tables and figures from the runs in MLflow, ours beside theirs.
+
+    rodexp -m +experiment=paper_table2 && rodexp task=report     # the newest sweeps
+    rodexp task=report task.sweep_dir=outputs/multirun/2026-12-13/10-00-00-000000
+    rodexp task=report task.parent_run_ids=[<parent run id>]
+    rodexp task=report "task.filter=tags.rodexp.sweep_id = '<id>'"
+
+Which runs (per experiment of ``experiments``; only FINISHED job runs enter the tables, the
+others are counted and named in the report):
+
+* ``parent_run_ids`` and/or ``sweep_dir`` (its ``mlflow_parent.json``): the jobs of those
+  sweeps, in whatever experiment they are;
+* else ``filter`` (an MLflow search filter, e.g. ``tags.rodexp.sweep_id = '...'`` or
+  ``params.estimator.name = 'bfgs'``): every job run matching it;
+* else ``selection``: ``latest_sweep`` (default) = per experiment the newest sweep (by its
+  newest finished job), or, if a stand-alone run is newer than every sweep, the newest
+  stand-alone run of each configuration (estimator, controller, features, p, layout);
+  ``latest`` = the newest finished run of each configuration, sweep or not; ``all`` = all.
+
+Sections (skipped with a note when no run is selected):
+
+* Table 2 (``deform``): per estimator (and whatever else varies) success rate, median steps
+  to converge, time at the paper's control period (0.58 s per step, 33.64 s / 58 steps),
+  our compute time per target, final T3; the paper's steps and time beside;
+* Table 4 (``bench_centerline``, the newest run): per extractor the median time per frame and
+  the mean centerline error on clean frames (and the error per difficulty), the paper's
+  seconds per frame beside;
+* Fig. 1 (``train_features``): reconstruction error of the DAE and PCA per p, and whether the
+  paper's claims hold here (DAE below PCA at every p; p = 4 best for the DAE);
+* Fig. 6 (``deform``): T3 per step (first target) per estimator;
+* Fig. 2 (``validate_jacobian``): T1 and T2 per step per estimator, with mean T1 / T2.
+
+Output: ``report.md``, one CSV per table and curve set, PNG figures, written to
+``output_dir`` (default ``<outputs>/reports/<timestamp>``) and logged as artifacts of the
+report's own MLflow run (experiment ``report``) under ``report/``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rodexp.interfaces import Plugin
+
+PAPER_TABLE2 = {"r1": (58, 33.64), "sr1": (48, 27.84), "dfp": (32, 18.56), "bfgs": (22, 12.76)}
+PAPER_STEP_S = 33.64 / 58  # the control period implied by Table 2: 0.58 s per step
+PAPER_TABLE4_S = {"thinning": 1.68, "kmeans": 0.98, "som": 0.38}  # s per frame, N = 50
+PAPER_TABLE4_NAME = {"thinning": "OpenCV/thinning", "kmeans": "CL (k-means)", "som": "SOM"}
+PAPER_ORDER = ["r1", "sr1", "dfp", "bfgs"]
+CONFIG_KEYS = ["estimator.name", "controller.name", "features.name", "features.p",
+               "backend.layout"]
+SECTION_EXPERIMENTS = ["deform", "validate_jacobian", "train_features", "bench_centerline"]
+
+
+@dataclass
+class ReportConfig:
+    experiments: list[str] = field(default_factory=lambda: list(SECTION_EXPERIMENTS))
+    sweep_dir: str = ""  # a multirun folder (holds mlflow_parent.json)
+    parent_run_ids: list[str] = field(default_factory=list)  # sweep parent runs
+    filter: str = ""  # an MLflow search filter for the job runs
+    selection: str = "latest_sweep"  # latest_sweep | latest | all (no sweep / parent / filter)
+    output_dir: str = ""  # "": <outputs>/reports/<timestamp>
+    tracking_uri: str = ""  # read runs from this store; "": the report run's own store
+    max_runs: int = 5000  # per experiment and search
+    plots: bool = True
+
+    def validate(self) -> None:
+        if self.selection not in ("latest_sweep", "latest", "all"):
+            raise ValueError(
+                f"selection must be latest_sweep, latest or all, got {self.selection!r}"
+            )
+        unknown = [e for e in self.experiments if e not in SECTION_EXPERIMENTS]
+        if unknown:
+            raise ValueError(
+                f"no report section reads experiment(s) {unknown}; known: {SECTION_EXPERIMENTS}"
+            )
+        if self.max_runs < 1:
+            raise ValueError(f"max_runs must be >= 1, got {self.max_runs}")
+
+
+@dataclass
+class Selection:
+    """The runs of one experiment that a report uses."""
+
+    experiment: str
+    runs: list[Any] = field(default_factory=list)  # FINISHED job runs, oldest first
+    skipped: list[Any] = field(default_factory=list)  # selected but not FINISHED
+    source: str = ""
+
+
+# -- selecting runs -------------------------------------------------------------------------
+
+
+def _status_split(runs: list[Any]) -> tuple[list[Any], list[Any]]:
+    ok = [r for r in runs if r.info.status == "FINISHED"]
+    return ok, [r for r in runs if r.info.status != "FINISHED"]
+
+
+def _config_key(run: Any) -> tuple:
+    return tuple(run.data.params.get(k, "") for k in CONFIG_KEYS)
+
+
+def _and(*parts: str) -> str:
+    return " and ".join(p for p in parts if p)
+
+
+def _oldest_first(runs: list[Any]) -> list[Any]:
+    return sorted(runs, key=lambda r: (r.info.start_time or 0,
+                                       int(r.data.tags.get("rodexp.job_num", 0) or 0)))
+
+
+def select_runs(client: Any, cfg: ReportConfig) -> dict[str, Selection]:
+    """experiment name -> :class:`Selection`, as described in the module docstring."""
+    from rodexp import tracking
+
+    exps = {}
+    for name in cfg.experiments:
+        exp = client.get_experiment_by_name(name)
+        if exp is not None:
+            exps[name] = exp.experiment_id
+    out = {name: Selection(name) for name in cfg.experiments}
+    job = f"tags.{tracking.TAG_KIND} = 'job'"
+
+    def search(exp_id: str, filter_string: str, newest_first: bool = True) -> list[Any]:
+        order = ["attributes.start_time DESC" if newest_first else "attributes.start_time ASC"]
+        return list(client.search_runs([exp_id], filter_string, max_results=cfg.max_runs,
+                                       order_by=order))
+
+    parents = list(cfg.parent_run_ids)
+    if cfg.sweep_dir:
+        parent = tracking.read_parent(Path(cfg.sweep_dir).expanduser())
+        if parent is None:
+            raise FileNotFoundError(
+                f"{cfg.sweep_dir}: no {tracking.PARENT_FILE} (not a rodexp multirun folder)"
+            )
+        parents.append(parent)
+    if parents:
+        for name, exp_id in exps.items():
+            runs: list[Any] = []
+            for parent in parents:
+                runs += search(exp_id, _and(f"tags.mlflow.parentRunId = '{parent}'", cfg.filter))
+            sel = out[name]
+            sel.runs, sel.skipped = _status_split(_oldest_first(runs))
+            sel.source = "sweep(s) " + ", ".join(parents)
+        return out
+    for name, exp_id in exps.items():
+        sel = out[name]
+        if cfg.filter:
+            runs = search(exp_id, _and(job, cfg.filter))
+            sel.runs, sel.skipped = _status_split(_oldest_first(runs))
+            sel.source = f"filter {cfg.filter!r}"
+            continue
+        runs = search(exp_id, job)  # newest first
+        finished = [r for r in runs if r.info.status == "FINISHED"]
+        if not finished:
+            sel.skipped = runs
+            sel.source = "no finished run"
+            continue
+        if cfg.selection == "all":
+            sel.runs, sel.skipped = _status_split(_oldest_first(runs))
+            sel.source = "all runs"
+            continue
+        newest = finished[0]
+        parent = newest.data.tags.get("mlflow.parentRunId")
+        if cfg.selection == "latest_sweep" and parent:
+            members = search(exp_id, f"tags.mlflow.parentRunId = '{parent}'")
+            sel.runs, sel.skipped = _status_split(_oldest_first(members))
+            sweep_dir = newest.data.tags.get(tracking.TAG_SWEEP, "?")
+            sel.source = f"newest sweep: parent run {parent} ({sweep_dir})"
+            continue
+        pool = finished
+        if cfg.selection == "latest_sweep":  # the newest run is stand-alone: stand-alone runs
+            pool = [r for r in finished if not r.data.tags.get("mlflow.parentRunId")]
+        latest: OrderedDict[tuple, Any] = OrderedDict()
+        for r in pool:  # newest first: the first per configuration wins
+            latest.setdefault(_config_key(r), r)
+        sel.runs = _oldest_first(list(latest.values()))
+        sel.source = "newest run of each configuration" + (
+            " (stand-alone runs)" if cfg.selection == "latest_sweep" else "")
+    return out
+
+
+# -- helpers --------------------------------------------------------------------------------
+
+
+def _num(value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return float("nan")
+    return v
+
+
+def _mean(values: list[float]) -> float:
+    vals = [v for v in values if not math.isnan(v)]
+    return sum(vals) / len(vals) if vals else float("nan")
+
+
+def _fmt(v: Any, spec: str = ".4g") -> str:
+    if isinstance(v, str):
+        return v
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    return format(v, spec)
+
+
+def _md_table(header: list[str], rows: list[list[Any]], specs: list[str] | None = None) -> str:
+    specs = specs or [".4g"] * len(header)
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for row in rows:
+        lines.append("| " + " | ".join(_fmt(v, s) for v, s in zip(row, specs, strict=False))
+                     + " |")
+    return "\n".join(lines)
+
+
+def _write_csv(path: Path, header: list[str], rows: list[list[Any]]) -> Path:
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        for row in rows:
+            w.writerow(["" if (isinstance(v, float) and math.isnan(v)) else v for v in row])
+    return path
+
+
+def _varying(runs: list[Any], keys: list[str]) -> list[str]:
+    return [k for k in keys if len({r.data.params.get(k) for r in runs}) > 1]
+
+
+def _group(runs: list[Any], keys: list[str]) -> OrderedDict[tuple, list[Any]]:
+    groups: OrderedDict[tuple, list[Any]] = OrderedDict()
+    for r in runs:
+        groups.setdefault(tuple(r.data.params.get(k, "") for k in keys), []).append(r)
+    return groups
+
+
+def _estimator_order(key: tuple) -> tuple:
+    name = str(key[0]) if key else ""
+    return (PAPER_ORDER.index(name) if name in PAPER_ORDER else len(PAPER_ORDER), key)
+
+
+def _label(keys: list[str], key: tuple) -> str:
+    return ", ".join(str(v) if k == "estimator.name" else f"{k.split('.')[-1]}={v}"
+                     for k, v in zip(keys, key, strict=True))
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+# -- the task -------------------------------------------------------------------------------
+
+
+class ReportTask(Plugin):
+    """Tables and figures of the paper from MLflow runs; see the module docstring."""
+
+    Config = ReportConfig
+
+    def run(self, ctx: Any) -> dict[str, float]:
+        from mlflow.tracking import MlflowClient
+
+        from rodexp import tracking
+
+        tc: ReportConfig = self.cfg
+        t0 = time.perf_counter()
+        uri = tc.tracking_uri or tracking.tracking_uri(Path(ctx.output_root))
+        client = MlflowClient(tracking_uri=uri)
+        stamp = time.strftime("%Y-%m-%d_%H-%M-%S")
+        out = (Path(tc.output_dir).expanduser() if tc.output_dir
+               else Path(ctx.output_root) / "reports" / stamp).resolve()
+        out.mkdir(parents=True, exist_ok=True)
+        self.client, self.out, self.files = client, out, []  # type: ignore[attr-defined]
+        sel = select_runs(client, tc)
+        md = [f"# rodexp report {stamp}", "",
+              f"Runs from `{uri}`. Report run: `{ctx.run_id}`. Files: `{out}`.", "",
+              "| experiment | runs used | not finished (left out) | which runs |",
+              "|---|---|---|---|"]
+        for name, s in sel.items():
+            md.append(f"| {name} | {len(s.runs)} | {len(s.skipped)} | {s.source or '-'} |")
+        md.append("")
+        for s in sel.values():
+            if s.skipped:
+                md.append(f"Left out of `{s.experiment}` (not FINISHED): " + ", ".join(
+                    f"`{r.info.run_id}` {r.info.status}" for r in s.skipped[:20]) + "")
+                md.append("")
+        sections = [
+            ("deform", "Table 2: steps and time to converge per estimator", self._table2),
+            ("bench_centerline", "Table 4: centerline extraction per frame", self._table4),
+            ("train_features", "Fig. 1: reconstruction error, DAE against PCA", self._fig1),
+            ("deform", "Fig. 6: T3 per step per estimator", self._fig6),
+            ("validate_jacobian", "Fig. 2: T1 and T2 per step per estimator", self._fig2),
+        ]
+        n_sections = 0
+        metrics: dict[str, float] = {}
+        for exp, title, fn in sections:
+            md += [f"## {title}", ""]
+            s = sel.get(exp)
+            if s is None:
+                md += [f"_Skipped: experiment `{exp}` not in task.experiments._", ""]
+                continue
+            if not s.runs:
+                md += [f"_Skipped: no finished `{exp}` run selected "
+                       f"({s.source or 'experiment not found'})._", ""]
+                continue
+            md += [fn(s.runs, tc), ""]
+            n_sections += 1
+            metrics[f"n_runs_{exp}"] = float(len(s.runs))
+        md_path = out / "report.md"
+        md_path.write_text("\n".join(md))
+        self.files.insert(0, md_path)
+        for path in self.files:
+            ctx.log_artifact(path, "report")
+        (out / "files.json").write_text(json.dumps([p.name for p in self.files], indent=1))
+        print(f"[rodexp] report: {md_path}", flush=True)
+        ctx.set_tag("rodexp.report_dir", str(out))
+        return {"n_sections": float(n_sections), "n_files": float(len(self.files)),
+                "report_s": time.perf_counter() - t0, **metrics}
+
+    # -- Table 2 ---------------------------------------------------------------------------
+    def _table2(self, runs: list[Any], tc: ReportConfig) -> str:
+        keys = ["estimator.name"] + _varying(runs, CONFIG_KEYS[1:])
+        header = [k.split(".")[0] if k == "estimator.name" else k for k in keys] + [
+            "runs", "targets", "success rate", "steps (median, converged)",
+            "steps (median, all)", "time at 0.58 s/step (s)", "compute per target (s)",
+            "final T3 (median)", "paper steps", "paper time (s)"]
+        rows = []
+        for key, group in sorted(_group(runs, keys).items(), key=lambda kv: _estimator_order(
+                kv[0])):
+            m = [r.data.metrics for r in group]
+            steps_conv = _mean([_num(x.get("steps_median_converged")) for x in m])
+            n_t = _mean([_num(x.get("n_targets")) for x in m])
+            paper = PAPER_TABLE2.get(str(key[0]), (float("nan"), float("nan")))
+            rows.append([*key, len(group), n_t, _mean([_num(x.get("success_rate")) for x in m]),
+                         steps_conv, _mean([_num(x.get("steps")) for x in m]),
+                         steps_conv * PAPER_STEP_S,
+                         _mean([_num(x.get("time_s")) / max(_num(x.get("n_targets")), 1.0)
+                                for x in m]),
+                         _mean([_num(x.get("final_T3")) for x in m]), paper[0], paper[1]])
+        self.files.append(_write_csv(self.out / "table2.csv", header, rows))
+        specs = ["s"] * len(keys) + ["d", ".0f", ".2f", ".1f", ".1f", ".2f", ".3g", ".4g", ".0f",
+                                     ".2f"]
+        text = [_md_table(header, rows, specs), "",
+                "Steps: median over the targets that converged (mean over runs when several "
+                "runs share a row, e.g. seeds). Time at 0.58 s/step: our steps at the paper's "
+                "control period (33.64 s / 58 steps). Compute per target: our wall time of the "
+                "servo loops divided by the number of targets. Final T3 = ||c - c*|| (m).",
+                "",
+                "Paper, Table 2 (simulation; convergence threshold not given): R1 58 steps / "
+                "33.64 s, SR1 48 / 27.84 s, DFP 32 / 18.56 s, BFGS 22 / 12.76 s."]
+        if tc.plots and rows:
+            plt = _plt()
+            fig, ax = plt.subplots(figsize=(6, 3.2))
+            labels = [_label(keys, tuple(r[: len(keys)])) for r in rows]
+            xs = range(len(rows))
+            i_steps = len(keys) + 3
+            ax.bar([x - 0.2 for x in xs], [r[i_steps] for r in rows], 0.4, label="rodexp")
+            ax.bar([x + 0.2 for x in xs], [r[-2] for r in rows], 0.4, label="paper")
+            ax.set_xticks(list(xs), labels, rotation=20, fontsize=8)
+            ax.set(ylabel="steps to converge", title="Table 2: steps per estimator")
+            ax.legend(fontsize=8)
+            fig.tight_layout()
+            text += ["", self._figure(fig, "table2_steps.png")]
+        return "\n".join(text)
+
+    # -- Table 4 ---------------------------------------------------------------------------
+    def _table4(self, runs: list[Any], tc: ReportConfig) -> str:
+        run = runs[-1]  # the newest
+        m, p = run.data.metrics, run.data.params
+        try:
+            names = [str(n) for n in json.loads(p.get("task.extractors", "[]"))]
+        except (TypeError, ValueError):
+            names = []
+        if not names:
+            names = sorted(k[len("extract_ms_"):] for k in m if k.startswith("extract_ms_")
+                           and k[len("extract_ms_"):] in PAPER_TABLE4_S)
+        try:
+            levels = [str(x) for x in json.loads(p.get("task.difficulties", "[]"))]
+        except (TypeError, ValueError):
+            levels = []
+        header = ["extractor", "paper name", "extract_ms (median, clean)",
+                  "centerline_error_px (mean, clean)", "paper s per frame", "paper / ours"]
+        rows = []
+        for n in names:
+            ms = _num(m.get(f"extract_ms_{n}"))
+            paper_s = PAPER_TABLE4_S.get(n, float("nan"))
+            rows.append([n, PAPER_TABLE4_NAME.get(n, "-"), ms,
+                         _num(m.get(f"centerline_error_px_{n}")), paper_s,
+                         paper_s * 1000.0 / ms if ms > 0 else float("nan")])
+        self.files.append(_write_csv(self.out / "table4.csv", header, rows))
+        text = [f"From run `{run.info.run_id}`" + (f" (newest of {len(runs)})" if len(runs) > 1
+                                                     else "") + ".", "",
+                _md_table(header, rows, ["s", "s", ".2f", ".3f", ".2f", ".0f"])]
+        lv_rows = [[n, *[_num(m.get(f"centerline_error_px_{n}_{lv}")) for lv in levels]]
+                   for n in names]
+        if levels and any(not math.isnan(v) for r in lv_rows for v in r[1:]):
+            lv_header = ["extractor", *[f"error px: {lv}" for lv in levels]]
+            self.files.append(_write_csv(self.out / "table4_levels.csv", lv_header, lv_rows))
+            text += ["", "Mean centerline error (px) per difficulty:", "",
+                     _md_table(lv_header, lv_rows, ["s"] + [".3f"] * len(levels))]
+        text += ["", "Paper, Table 4 (N = 50, per frame): thinning 1.68 s, CL (k-means) 0.98 s, "
+                 "SOM 0.38 s. Timing depends on the machine and its load."]
+        return "\n".join(text)
+
+    # -- Fig. 1 ----------------------------------------------------------------------------
+    def _fig1(self, runs: list[Any], tc: ReportConfig) -> str:
+        table: dict[int, dict[str, list[float]]] = {}
+        for r in runs:
+            name = r.data.params.get("features.name")
+            try:
+                p = int(float(r.data.params.get("features.p", "nan")))
+            except ValueError:
+                continue
+            v = _num(r.data.metrics.get("recon_error"))
+            if name and not math.isnan(v):
+                table.setdefault(p, {}).setdefault(name, []).append(v)
+        names = sorted({n for d in table.values() for n in d},
+                       key=lambda n: (n not in ("dae", "pca"), n))
+        header = ["p", *[f"{n} recon_error" for n in names]]
+        both = "dae" in names and "pca" in names
+        if both:
+            header += ["DAE / PCA", "DAE below PCA"]
+        rows = []
+        for p in sorted(table):
+            vals = [_mean(table[p].get(n, [])) for n in names]
+            row: list[Any] = [p, *vals]
+            if both:
+                d, c = _mean(table[p].get("dae", [])), _mean(table[p].get("pca", []))
+                row += [d / c if c > 0 else float("nan"),
+                        "-" if math.isnan(d) or math.isnan(c) else ("yes" if d < c else "no")]
+            rows.append(row)
+        self.files.append(_write_csv(self.out / "fig1.csv", header, rows))
+        text = [_md_table(header, rows, ["d"] + [".4g"] * len(names) + [".3f", "s"]), "",
+                "recon_error: mean over the held-out test shapes of the mean point distance "
+                "||c_i - c_hat_i|| (m in simulation); mean over runs where several share a cell.",
+                ""]
+        claims = ["Paper, Fig. 1: the DAE beats PCA at every p = 2, 4, 6, and p = 4 is best for "
+                  "the DAE."]
+        if both:
+            pairs = [r for r in rows if r[-1] in ("yes", "no")]
+            every = bool(pairs) and all(r[-1] == "yes" for r in pairs)
+            dae = {r[0]: r[1 + names.index("dae")] for r in rows
+                   if not math.isnan(r[1 + names.index("dae")])}
+            best = min(dae, key=dae.get) if dae else None
+            claims.append(
+                f"Here: DAE below PCA at every p measured ({', '.join(str(r[0]) for r in pairs)})"
+                f": **{'yes' if every else 'no'}**; best p for the DAE: **{best}**"
+                + (" (as in the paper)" if best == 4 else "") + ".")
+        text += claims
+        if tc.plots and rows:
+            plt = _plt()
+            fig, ax = plt.subplots(figsize=(5, 3.4))
+            ps = [r[0] for r in rows]
+            for i, n in enumerate(names):
+                ax.plot(ps, [r[1 + i] for r in rows], "o-", label=n.upper())
+            ax.set(xlabel="latent size p", ylabel="recon_error (m)", yscale="log",
+                   title="Fig. 1: reconstruction error (paper: DAE < PCA, p = 4 best)")
+            ax.set_xticks(ps)
+            ax.legend()
+            fig.tight_layout()
+            text += ["", self._figure(fig, "fig1_recon_error.png")]
+        return "\n".join(text)
+
+    # -- curves ----------------------------------------------------------------------------
+    def _curves(self, runs: list[Any], metric_keys: list[str]) -> tuple[list, list[str]]:
+        """Per group (estimator + what else varies): the per-step history of the first run."""
+        keys = ["estimator.name"] + _varying(runs, CONFIG_KEYS[1:])
+        curves = []
+        for key, group in sorted(_group(runs, keys).items(),
+                                 key=lambda kv: _estimator_order(kv[0])):
+            run = group[0]
+            hist = {}
+            for mk in metric_keys:
+                h = sorted(self.client.get_metric_history(run.info.run_id, mk),
+                           key=lambda x: (x.step, x.timestamp))
+                hist[mk] = ([x.step for x in h], [x.value for x in h])
+            curves.append((_label(keys, key), run, hist, group))
+        return curves, keys
+
+    def _curve_csv(self, name: str, curves: list) -> None:
+        rows = []
+        for label, run, hist, _ in curves:
+            for mk, (steps, vals) in hist.items():
+                rows += [[label, run.info.run_id, mk, s, v] for s, v in zip(steps, vals,
+                                                                             strict=True)]
+        self.files.append(_write_csv(self.out / name, ["curve", "run_id", "metric", "step",
+                                                       "value"], rows))
+
+    def _fig6(self, runs: list[Any], tc: ReportConfig) -> str:
+        curves, _ = self._curves(runs, ["T3"])
+        self._curve_csv("fig6_T3.csv", curves)
+        header = ["curve", "run", "steps logged", "T3 first", "T3 last"]
+        rows = []
+        for label, run, hist, _ in curves:
+            v = hist["T3"][1]
+            rows.append([label, run.info.run_id[:8], len(v), v[0] if v else float("nan"),
+                         v[-1] if v else float("nan")])
+        text = [_md_table(header, rows, ["s", "s", "d", ".4g", ".4g"]), "",
+                "T3 = ||c - c*|| per control step, first target of each run (the first run "
+                "of each row). Paper, Fig. 6: T3 falls fastest with BFGS, then DFP, SR1, R1 "
+                "(the order of Table 2)."]
+        if tc.plots and any(h["T3"][1] for _, _, h, _ in curves):
+            plt = _plt()
+            fig, ax = plt.subplots(figsize=(6, 3.6))
+            for label, _, hist, _ in curves:
+                ax.plot(*hist["T3"], label=label)
+            ax.set(xlabel="step", ylabel="T3 = ||c - c*|| (m)", yscale="log",
+                   title="Fig. 6: T3 per step (first target)")
+            ax.legend(fontsize=8)
+            fig.tight_layout()
+            text += ["", self._figure(fig, "fig6_T3.png")]
+        return "\n".join(text)
+
+    def _fig2(self, runs: list[Any], tc: ReportConfig) -> str:
+        curves, _ = self._curves(runs, ["T1", "T2"])
+        self._curve_csv("fig2_T1_T2.csv", curves)
+        header = ["curve", "runs", "mean T1", "mean T2", "mean T2/|y|", "max T2"]
+        rows = []
+        for label, _, _, group in curves:
+            m = [r.data.metrics for r in group]
+            rows.append([label, len(group)] + [_mean([_num(x.get(k)) for x in m]) for k in
+                                               ("T1_mean", "T2_mean", "T2_rel_mean", "T2_max")])
+        self.files.append(_write_csv(self.out / "fig2_summary.csv", header, rows))
+        ranked = [r[0] for r in sorted(rows, key=lambda r: (math.isnan(r[3]), r[3]))]
+        text = [_md_table(header, rows, ["s", "d", ".4g", ".4g", ".3f", ".4g"]), "",
+                f"Ours, lowest mean T2 first: {', '.join(ranked)}. "
+                "Paper, Fig. 2: BFGS best, then DFP, SR1, R1. T2 uses the a-priori J "
+                "(with the a-posteriori J every secant update gives T2 = 0)."]
+        if tc.plots and any(h["T1"][1] or h["T2"][1] for _, _, h, _ in curves):
+            plt = _plt()
+            fig, axes = plt.subplots(1, 2, figsize=(10, 3.4))
+            for label, _, hist, _ in curves:
+                axes[0].plot(*hist["T1"], label=label)
+                axes[1].plot(*hist["T2"], label=label)
+            axes[0].set(xlabel="step", ylabel="T1 = ||s - s_hat||", title="T1 per step")
+            axes[1].set(xlabel="step", ylabel="T2 = ||y - J u||", yscale="log",
+                        title="T2 per step (a-priori J)")
+            axes[0].legend(fontsize=8)
+            fig.tight_layout()
+            text += ["", self._figure(fig, "fig2_T1_T2.png")]
+        return "\n".join(text)
+
+    def _figure(self, fig: Any, name: str) -> str:
+        import matplotlib.pyplot as plt
+
+        path = self.out / name
+        fig.savefig(path, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        self.files.append(path)
+        return f"![{name}]({name})"
