@@ -209,6 +209,13 @@ def build_config(schema: type, params: dict[str, Any], where: str) -> Any:
         obj = OmegaConf.to_object(merged)
     except OmegaConfBaseException as exc:
         key = getattr(exc, "full_key", None) or getattr(exc, "key", None)
+        if not key:  # e.g. a scalar given for a nested group: find the key that fails
+            for k, v in params.items():
+                try:
+                    OmegaConf.merge(OmegaConf.structured(schema), OmegaConf.create({k: _plain(v)}))
+                except OmegaConfBaseException:
+                    key = k
+                    break
         field_types = {f.name: f.type for f in dataclasses.fields(schema)}
         expected = field_types.get(str(key).split(".")[0], "?") if key else "?"
         raise PluginConfigError(
