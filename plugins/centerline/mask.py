@@ -157,18 +157,15 @@ def find_markers(image: np.ndarray, cfg: MaskConfig) -> np.ndarray:
     else:
         f = 1
     red = _red(cv2.cvtColor(small, cv2.COLOR_BGR2HSV), cfg)
-    n, lab = cv2.connectedComponents(red, connectivity=8)
+    n, _, stats, cents = cv2.connectedComponentsWithStats(red, connectivity=8)
     if n <= 1:
         return np.zeros((0, 2))
-    flat = lab.ravel()
-    areas = np.bincount(flat, minlength=n)[1:] * f * f
+    areas = stats[1:, cv2.CC_STAT_AREA].astype(np.int64) * f * f
     order = np.argsort(-areas)[:2]
     keep = order[areas[order] >= cfg.min_marker_area_px]
     if len(keep) == 0:
         return np.zeros((0, 2))
-    vv, uu = np.nonzero(np.isin(lab, keep + 1))
-    ll = lab[vv, uu]
-    out = [[uu[ll == k + 1].mean() * f, vv[ll == k + 1].mean() * f] for k in keep]
+    out = cents[keep + 1] * f
     return np.asarray(out, dtype=float).reshape(-1, 2)
 
 
@@ -207,10 +204,8 @@ def select_components(mask: np.ndarray, cfg: MaskConfig, markers: np.ndarray | N
         if len(keep) > 1 and cfg.min_width_frac > 0:
             # a thin line that happens to pass a marker is not the rod: keep components at
             # least min_width_frac as thick as the thickest one (max of the distance map)
-            from scipy import ndimage
-
             dt = cv2.distanceTransform(m8, cv2.DIST_L2, 3)
-            half = np.asarray(ndimage.maximum(dt, labels, keep), dtype=float)
+            half = np.array([float(dt[labels == k].max()) for k in keep])
             keep = keep[half >= cfg.min_width_frac * half.max()]
         near_markers = len(keep) > 0
         if not near_markers:
@@ -231,13 +226,16 @@ def _rod_pixels(bgr: np.ndarray, cfg: MaskConfig,
     """Rod mask (uint8 0/255) of a BGR region and the threshold used (nan for ``hsv``)."""
     import cv2
 
-    hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
+    hsv = None
     if cfg.rod == "hsv":
+        hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
         m = cv2.inRange(hsv, np.array(cfg.rod_hsv_low, np.uint8),
                         np.array(cfg.rod_hsv_high, np.uint8))
         thr = float("nan")
     else:
-        v = np.ascontiguousarray(hsv[..., 2])
+        # HSV value V = max(B, G, R): no full HSV conversion of the region
+        b, g, r = cv2.split(bgr)
+        v = cv2.max(cv2.max(b, g), r)
         kind = cv2.THRESH_BINARY_INV if cfg.rod == "dark" else cv2.THRESH_BINARY
         if cfg.threshold_mode == "adaptive":
             c = cfg.adaptive_c if cfg.rod == "dark" else -cfg.adaptive_c
@@ -256,7 +254,19 @@ def _rod_pixels(bgr: np.ndarray, cfg: MaskConfig,
         else:
             thr, m = cv2.threshold(v, cfg.threshold, 255, kind)
     if cfg.exclude_red:  # marker pixels are never rod pixels
-        m = cv2.bitwise_and(m, cv2.bitwise_not(_red(hsv, cfg)))
+        if hsv is not None:
+            m = cv2.bitwise_and(m, cv2.bitwise_not(_red(hsv, cfg)))
+        else:
+            # only the candidate pixels can lose their rod label: convert just those
+            pts = cv2.findNonZero(m)
+            if pts is not None:
+                pts = pts.reshape(-1, 2)
+                uu, vv = pts[:, 0], pts[:, 1]
+                px_hsv = cv2.cvtColor(np.ascontiguousarray(bgr[vv, uu][:, None, :]),
+                                      cv2.COLOR_BGR2HSV)
+                red = _red(px_hsv, cfg).ravel() > 0
+                if red.any():
+                    m[vv[red], uu[red]] = 0
     k = int(cfg.open_kernel_px)
     if k > 1:
         ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
@@ -317,8 +327,13 @@ def _touches_inner_edge(keep: np.ndarray, box, shape) -> bool:
 
 
 def _pixels(keep: np.ndarray, offset: tuple[int, int]) -> np.ndarray:
-    vv, uu = np.nonzero(keep)
-    return np.column_stack([uu + offset[0], vv + offset[1]]).astype(float)
+    import cv2
+
+    m8 = keep.view(np.uint8) if keep.flags.c_contiguous else keep.astype(np.uint8)
+    pts = cv2.findNonZero(m8)  # raster order, as np.nonzero
+    if pts is None:
+        return np.zeros((0, 2))
+    return pts.reshape(-1, 2).astype(float) + np.asarray(offset, dtype=float)
 
 
 def mask_loops(keep: np.ndarray, min_hole_px: int = 4) -> int:

@@ -85,18 +85,18 @@ def mst_parents(D: np.ndarray) -> np.ndarray:
     (-1 for the root, node 0). O(M^2), vectorised per step."""
     m = len(D)
     parent = np.full(m, -1, dtype=int)
-    best = D[0].copy()
+    Dc = np.array(D, dtype=float, copy=True)
+    Dc[:, 0] = np.inf  # a node in the tree is never "closer" again: its column is inf
+    best = Dc[0].copy()
     src = np.zeros(m, dtype=int)
-    used = np.zeros(m, bool)
-    used[0] = True
-    best[0] = np.inf
     for _ in range(m - 1):
-        j = int(np.argmin(best))
+        j = int(best.argmin())
         parent[j] = src[j]
-        used[j] = True
+        Dc[:, j] = np.inf
         best[j] = np.inf
-        closer = (D[j] < best) & ~used
-        best[closer] = D[j][closer]
+        row = Dc[j]
+        closer = row < best
+        np.copyto(best, row, where=closer)
         src[closer] = j
     return parent
 
@@ -104,31 +104,34 @@ def mst_parents(D: np.ndarray) -> np.ndarray:
 def _tree_diameter(parent: np.ndarray, D: np.ndarray) -> list[int]:
     """Node path of the longest path (by length) of the tree given by ``parent``."""
     m = len(parent)
-    adj: list[list[int]] = [[] for _ in range(m)]
-    for j, p in enumerate(parent):
+    par = parent.tolist()
+    w = D[np.arange(m), np.maximum(parent, 0)].tolist()  # edge length to the parent
+    adj: list[list[tuple[int, float]]] = [[] for _ in range(m)]
+    for j, p in enumerate(par):
         if p >= 0:
-            adj[j].append(int(p))
-            adj[int(p)].append(j)
+            adj[j].append((p, w[j]))
+            adj[p].append((j, w[j]))
 
     def sweep(a: int):
-        dist = np.full(m, -1.0)
-        pred = np.full(m, -1, dtype=int)
+        dist = [-1.0] * m
+        pred = [-1] * m
         dist[a] = 0.0
         stack = [a]
         while stack:
             x = stack.pop()
-            for y in adj[x]:
+            dx = dist[x]
+            for y, wy in adj[x]:
                 if dist[y] < 0:
-                    dist[y] = dist[x] + D[x, y]
+                    dist[y] = dx + wy
                     pred[y] = x
                     stack.append(y)
-        return int(np.argmax(dist)), pred
+        return max(range(m), key=dist.__getitem__), pred
 
     a, _ = sweep(0)
     b, pred = sweep(a)
     path = [b]
     while path[-1] != a:
-        path.append(int(pred[path[-1]]))
+        path.append(pred[path[-1]])
     return path[::-1]
 
 
@@ -199,23 +202,31 @@ def self_crossings(P: np.ndarray) -> int:
     P = np.asarray(P, dtype=float)
     if len(P) < 4:
         return 0
-    A, B = P[:-1], P[1:]
-    d = B - A
+    k = len(P) - 1
+    i, j = _pairs(k)
+    ax, ay = P[:-1, 0], P[:-1, 1]
+    dx, dy = np.diff(P[:, 0]), np.diff(P[:, 1])
+    # segment i (A_i + s d_i) vs segment j (A_j + t d_j), non-adjacent pairs only
+    ux, uy = ax[j] - ax[i], ay[j] - ay[i]  # A_j - A_i
+    dxi, dyi, dxj, dyj = dx[i], dy[i], dx[j], dy[j]
+    s1 = dxi * uy - dyi * ux
+    s2 = dxi * (uy + dyj) - dyi * (ux + dxj)  # B_j - A_i = A_j - A_i + d_j
+    s3 = dyj * ux - dxj * uy  # cross(d_j, A_i - A_j)
+    s4 = dyj * (ux - dxi) - dxj * (uy - dyi)  # cross(d_j, B_i - A_j)
+    return int(np.count_nonzero((s1 * s2 < 0) & (s3 * s4 < 0)))
 
-    def cross(u, v):
-        return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
-    # segment i vs segment j
-    AB_i = d[:, None, :]
-    s1 = cross(AB_i, A[None, :, :] - A[:, None, :])
-    s2 = cross(AB_i, B[None, :, :] - A[:, None, :])
-    AB_j = d[None, :, :]
-    s3 = cross(AB_j, A[:, None, :] - A[None, :, :])
-    s4 = cross(AB_j, B[:, None, :] - A[None, :, :])
-    hit = (s1 * s2 < 0) & (s3 * s4 < 0)
-    k = len(d)
-    iu = np.triu_indices(k, 2)
-    return int(np.count_nonzero(hit[iu]))
+_PAIRS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _pairs(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j), j >= i + 2, of k segments (cached)."""
+    p = _PAIRS.get(k)
+    if p is None:
+        p = np.triu_indices(k, 2)
+        if len(_PAIRS) < 64:
+            _PAIRS[k] = p
+    return p
 
 
 def chain_is_folded(W: np.ndarray, gap_factor: float = 3.0) -> bool:

@@ -154,7 +154,12 @@ class SOMExtractor(BaseExtractor):
             W0 = line_init(X, k)
         else:
             start = None
-            if c.init == "auto" and mask_loops(prep.mask, c.min_loop_px) > 0:
+            loops = 0
+            if c.init == "auto":
+                loops = mask_loops(prep.mask, c.min_loop_px)
+                if whole and prep.mask is not None:
+                    info["loops_found"] = int(loops)  # the pipeline reuses it
+            if loops > 0:
                 from .thinning import skeleton_curve
 
                 start = skeleton_curve(prep, info, min_loop_px=c.min_loop_px)
