@@ -124,7 +124,32 @@ def saturate(
     Returns (u_saturated, was_saturated). Non-finite commands raise ValueError: a NaN must
     never reach a robot.
     """
+    import math
+
     u = np.asarray(u, dtype=float)
+    if (
+        u.ndim == 1
+        and u.size <= 8
+        and type(max_linear) in (float, int)
+        and type(max_angular) in (float, int)
+        and max_linear > 0
+        and max_angular > 0
+    ):
+        # a few DOFs: plain Python floats cost a fraction of the NumPy calls below
+        ul = u.tolist()
+        angular = np.asarray(is_angular, dtype=bool).reshape(-1).tolist()
+        if len(angular) == len(ul):
+            if not all(map(math.isfinite, ul)):
+                raise ValueError(f"controller produced a non-finite command {u!r}")
+            lims = [max_angular if a else max_linear for a in angular]
+            worst = max(map(lambda x, lim: abs(x) / lim, ul, lims), default=0.0)
+            if worst <= 1.0:
+                return u, False
+            if mode == "scale":
+                return u / worst, True
+            if mode == "clip":
+                return np.array(list(map(lambda x, lim: min(max(x, -lim), lim), ul, lims))), True
+            raise ValueError(f"saturation mode {mode!r} not in ('scale', 'clip')")
     if not np.all(np.isfinite(u)):
         raise ValueError(f"controller produced a non-finite command {u!r}")
     limits = np.where(np.asarray(is_angular, dtype=bool), max_angular, max_linear)

@@ -27,9 +27,11 @@ controller (``rodexp.loop.saturate``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import lapack as _lapack
 
 from rodexp.interfaces import Plugin
 
@@ -95,7 +97,11 @@ def _check(s, s_star, J):
     s = np.asarray(s, dtype=float).reshape(-1)
     s_star = np.asarray(s_star, dtype=float).reshape(-1)
     J = np.asarray(J, dtype=float)
-    if not (np.all(np.isfinite(J)) and np.all(np.isfinite(s)) and np.all(np.isfinite(s_star))):
+    # a finite sum means finite entries (inf and NaN propagate); test one by one otherwise
+    finite = math.isfinite(float(J.sum()) + float(s.sum()) + float(s_star.sum())) or (
+        np.isfinite(J).all() and np.isfinite(s).all() and np.isfinite(s_star).all()
+    )
+    if not finite:
         raise ValueError("controller input is not finite (NaN or inf in s, s_star or J)")
     if J.ndim != 2 or J.shape[0] != s.shape[0] or s_star.shape != s.shape:
         raise ValueError(
@@ -154,12 +160,18 @@ class MPC(Plugin):
     def command(self, s: np.ndarray, s_star: np.ndarray, J: np.ndarray) -> np.ndarray:
         s, s_star, J = _check(s, s_star, J)
         e = s_star - s
-        A, B = self._coefficients()
+        A, B = self.coef_ if getattr(self, "coef_", None) is not None else self._coefficients()
         Q = self._Q(J.shape[1])
         if self.cfg.form == "paper":
             M = A * J + np.linalg.pinv(J.T) @ Q
             return np.linalg.pinv(M) @ (B * e)
-        lhs, rhs = A * (J.T @ J) + Q, B * (J.T @ e)
+        JT = J.T
+        lhs, rhs = A * (JT @ J) + Q, B * (JT @ e)
+        # LAPACK dgesv directly: the LU solve behind np.linalg.solve without its per-call
+        # overhead (about 10 us on a 2 x 2 / 6 x 6 system); info > 0: singular
+        _, _, x, info = _lapack.dgesv(lhs, rhs)  # copies: lhs, rhs intact for the fallback
+        if info == 0:
+            return x
         try:
             return np.linalg.solve(lhs, rhs)
         except np.linalg.LinAlgError:

@@ -23,6 +23,9 @@ class EstimatorBase(Plugin):
     """
 
     paper_literal: bool = False
+    _finite_steps: bool = False
+    """True when ``_step`` always returns a finite float array of J's shape (the update
+    rules' guarantee), so that ``update`` need not re-check its own J_ next time."""
 
     def __init__(self, cfg: Any = None, **params: Any) -> None:
         super().__init__(cfg, **params)
@@ -30,6 +33,7 @@ class EstimatorBase(Plugin):
         if callable(validate):
             validate()
         self.J_: np.ndarray | None = None
+        self._J_checked: np.ndarray | None = None  # J_ when known finite, float, 2-D
         self.n_updates = 0
         self.n_skipped = 0
         self.last_status: UpdateStatus | None = None
@@ -42,7 +46,7 @@ class EstimatorBase(Plugin):
             raise ValueError(f"J0 must be a non-empty 2-D array (p, q), got shape {J0.shape}")
         if not np.all(np.isfinite(J0)):
             raise ValueError("J0 must be finite, got NaN or inf entries")
-        self.J_ = J0
+        self.J_ = self._J_checked = J0
         self.n_updates = 0
         self.n_skipped = 0
         self.last_status = None
@@ -55,14 +59,26 @@ class EstimatorBase(Plugin):
                 f"{type(self).__name__}.update() called before reset(J0): "
                 "give the estimator an initial Jacobian first"
             )
-        J, u, y = check_shapes(self.J_, u, y)
+        J = self.J_
+        if J is self._J_checked:
+            # J_ is our own finite float copy: only u and y need checking
+            u = np.asarray(u, dtype=float)
+            y = np.asarray(y, dtype=float)
+            p, q = J.shape
+            if u.shape != (q,) or y.shape != (p,):
+                check_shapes(J, u, y)  # raises the usual ValueError
+        else:
+            J, u, y = check_shapes(J, u, y)
         J_new, status = self._step(J, u, y)
         self.n_updates += 1
         if status.skipped:
             self.n_skipped += 1
         self.last_status = status
-        self.J_ = np.array(J_new, dtype=float, copy=True)
-        return self.J_.copy()
+        J_new = np.array(J_new, dtype=float, copy=True)
+        self.J_ = J_new
+        if self._finite_steps or (J_new.shape == J.shape and np.isfinite(J_new).all()):
+            self._J_checked = J_new
+        return J_new.copy()
 
     @property
     def J(self) -> np.ndarray:

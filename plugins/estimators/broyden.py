@@ -61,19 +61,24 @@ class QuasiNewtonConfig(SecantConfig):
 class R1(EstimatorBase):
     """Broyden's good rank-one update, ``J + step (y - J u) u^T / (u^T u)`` (eq. 4)."""
 
+    _finite_steps = True
+
     Config = SecantConfig
 
     def _step(self, J, u, y):
         c = self.cfg
-        return updates.r1(J, u, y, step=c.step, eps=c.eps, u_min=c.u_min, full_output=True)
+        return updates._r1(J, u, y, c.step, c.u_min)  # J, u, y checked by update()
 
 
 class _QuasiNewton(EstimatorBase):
     """SR1 / DFP / BFGS in a frame Q; with ``frame='learned'`` the companion R1 estimate is
     ``A_`` (p, q), started at J0 and updated with every pair before J."""
 
+    _finite_steps = True
+
     Config = QuasiNewtonConfig
     _rule = staticmethod(updates.sr1)
+    _kind = "sr1"
 
     def _reset_state(self, J0: np.ndarray) -> None:
         p, q = J0.shape
@@ -87,17 +92,18 @@ class _QuasiNewton(EstimatorBase):
     def _frame(self, J: np.ndarray, u: np.ndarray, y: np.ndarray) -> np.ndarray | None:
         c = self.cfg
         if c.frame == "identity":
-            return np.eye(J.shape[0])
+            return updates._eye(J.shape[0])
         if c.frame == "polar":
             return None
-        self.A_ = updates.r1(self.A_, u, y, eps=c.eps, u_min=c.u_min)
-        return updates.polar(self.A_)[0]
+        # A_ is finite (started at the checked J0; r1 never returns non-finite values)
+        self.A_, _ = updates._r1(self.A_, u, y, 1.0, c.u_min)
+        return updates._polar_Q(self.A_)
 
     def _step(self, J, u, y):
         c = self.cfg
-        Q = self._frame(J, u, y)
-        return type(self)._rule(
-            J, u, y, step=c.step, eps=c.eps, u_min=c.u_min, Q=Q, full_output=True
+        Q = self._frame(J, u, y)  # a valid frame by construction: no need to re-check it
+        return updates._quasi_newton_checked(
+            type(self)._kind, J, u, y, c.step, c.eps, c.u_min, Q
         )
 
 
@@ -105,22 +111,27 @@ class SR1(_QuasiNewton):
     """Symmetric rank-one update for rectangular J (eq. 5), see ``updates.sr1``."""
 
     _rule = staticmethod(updates.sr1)
+    _kind = "sr1"
 
 
 class DFP(_QuasiNewton):
     """DFP rank-two update for rectangular J (eq. 7), see ``updates.dfp``."""
 
     _rule = staticmethod(updates.dfp)
+    _kind = "dfp"
 
 
 class BFGS(_QuasiNewton):
     """BFGS rank-two update for rectangular J (eq. 6), see ``updates.bfgs``."""
 
     _rule = staticmethod(updates.bfgs)
+    _kind = "bfgs"
 
 
 class _Paper(EstimatorBase):
     """Paper-literal forms take no parameters: the printed formula, pinv for division."""
+
+    _finite_steps = True
 
     paper_literal = True
     _rule = staticmethod(updates.r1_paper)

@@ -21,6 +21,8 @@ class RLS(EstimatorBase):
     The residual shrinks by ``lambda / (lambda + u^T P u)`` per update (not exactly secant).
     """
 
+    _finite_steps = True
+
     @dataclass
     class Config:
         """forgetting: lambda in (0, 1], 1 = no forgetting.

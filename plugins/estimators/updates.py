@@ -77,6 +77,7 @@ import math
 from enum import StrEnum
 
 import numpy as np
+from scipy.linalg import lapack as _lapack
 
 __all__ = [
     "UpdateStatus",
@@ -158,6 +159,28 @@ def _norm(v: np.ndarray) -> float:
     return m * float(np.linalg.norm(v / m))
 
 
+def _norm_ss(v: np.ndarray, ss: float) -> float:
+    """``_norm(v)`` given ``ss = float(v @ v)`` (already computed): the same value, one dot
+    product fewer."""
+    if 1e-280 < ss < 1e280:
+        return math.sqrt(ss)
+    return _norm(v)
+
+
+_INF = math.inf
+_EYE: dict[int, np.ndarray] = {}
+
+
+def _eye(n: int) -> np.ndarray:
+    """A cached, read-only identity (n, n)."""
+    e = _EYE.get(n)
+    if e is None:
+        e = np.eye(n)
+        e.flags.writeable = False
+        _EYE[n] = e
+    return e
+
+
 def _result(J, J_new, status, full_output):
     if status is UpdateStatus.UPDATED and not np.all(np.isfinite(J_new)):
         J_new, status = J, UpdateStatus.NONFINITE
@@ -170,22 +193,33 @@ def _check_step(step: float) -> None:
 
 
 def _normalised(J, u, y, u_min):
-    """``(u/|u|, y/|u|, r)`` or a skip status; see the module docstring."""
-    un = _norm(u)
-    if not np.isfinite(un) or not np.all(np.isfinite(y)):
+    """``(u/|u|, y/|u|, r)`` or a skip status; see the module docstring.
+
+    ``J`` must be finite; call it under ``np.errstate(all="ignore")``. Each finiteness test
+    is a sum of squares that is also used for the norms; only when one of them is not finite
+    (or out of the float range) are the entries tested one by one.
+    """
+    un = _norm_ss(u, float(u @ u))
+    if not math.isfinite(un):
+        return None, UpdateStatus.NONFINITE
+    if not float(y @ y) < _INF and not np.isfinite(y).all():
         return None, UpdateStatus.NONFINITE
     if un < u_min or un == 0.0:
         return None, UpdateStatus.SMALL_U
-    with np.errstate(over="ignore", invalid="ignore"):
-        uh = u / un
-        yh = y / un
-        Ju = J @ uh
-        r = yh - Ju
-    if not (np.all(np.isfinite(yh)) and np.all(np.isfinite(r))):
+    uh = u / un
+    yh = y / un
+    Ju = J @ uh
+    r = yh - Ju
+    ss_r = float(r @ r)
+    ss_yh = float(yh @ yh)
+    if not (ss_r < _INF and ss_yh < _INF) and not (
+        np.isfinite(yh).all() and np.isfinite(r).all()
+    ):
         return None, UpdateStatus.NONFINITE
-    if _norm(r) <= 4.0 * _EPS_MACH * (_norm(yh) + _norm(Ju)):
+    n_yh = _norm_ss(yh, ss_yh)
+    if _norm_ss(r, ss_r) <= 4.0 * _EPS_MACH * (n_yh + _norm(Ju)):
         return None, UpdateStatus.EXACT
-    return (uh, yh, r), UpdateStatus.UPDATED
+    return (uh, yh, r, n_yh), UpdateStatus.UPDATED
 
 
 def polar(J: np.ndarray, rtol: float | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -197,19 +231,37 @@ def polar(J: np.ndarray, rtol: float | None = None) -> tuple[np.ndarray, np.ndar
     zero, so ``J = 0`` gives ``Q = 0, S = 0``. For square SPD ``J``: ``Q = I``, ``S = J``.
     """
     J = np.asarray(J, dtype=float)
-    p, q = J.shape
-    U, s, Vt = np.linalg.svd(J, full_matrices=False)
-    if rtol is None:
-        rtol = max(p, q) * _EPS_MACH
-    k = int(np.sum(s > rtol * s[0])) if s.size and s[0] > 0 else 0
+    U, s, Vt, k = _svd_rank(J, rtol)
     Uk, sk, Vk = U[:, :k], s[:k], Vt[:k].T
     return Uk @ Vk.T, (Vk * sk) @ Vk.T
+
+
+def _svd_rank(J, rtol=None):
+    """Thin SVD of J (p, q) and its numerical rank k (``polar``'s rule)."""
+    p, q = J.shape
+    # LAPACK gesdd, as np.linalg.svd, without NumPy's per-call overhead (same results)
+    U, s, Vt, info = _lapack.dgesdd(J, compute_uv=1, full_matrices=0)
+    if info != 0:
+        U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    if rtol is None:
+        rtol = max(p, q) * _EPS_MACH
+    sl = s.tolist()
+    k = sum(1 for x in sl if x > rtol * sl[0]) if sl and sl[0] > 0 else 0
+    return U, s, Vt, k
+
+
+def _polar_Q(J: np.ndarray) -> np.ndarray:
+    """The polar factor Q of a finite float (p, q) array: ``polar(J)[0]`` without S."""
+    U, _, Vt, k = _svd_rank(J)
+    if k == Vt.shape[0]:
+        return U @ Vt
+    return U[:, :k] @ Vt[:k]
 
 
 def _identification(J: np.ndarray, Q: np.ndarray | None):
     p, q = J.shape
     if Q is None:
-        Q, _ = polar(J)
+        Q = _polar_Q(J)
         return Q, Q.T @ J
     Q = np.asarray(Q, dtype=float)
     if Q.shape != (p, q):
@@ -243,13 +295,22 @@ def r1(
     """
     _check_step(step)
     J, u, y = check_shapes(J, u, y)
-    data, status = _normalised(J, u, y, u_min)
-    if data is None:
-        return _result(J, J, status, full_output)
-    uh, _, r = data
-    with np.errstate(over="ignore", invalid="ignore"):
-        J_new = J + step * np.outer(r, uh)
-    return _result(J, J_new, status, full_output)
+    J_new, status = _r1(J, u, y, step, u_min)
+    return (J_new, status) if full_output else J_new
+
+
+def _r1(J, u, y, step, u_min):
+    """Body of ``r1`` on checked arrays (``check_shapes``): ``(J_new, status)``."""
+    with np.errstate(all="ignore"):
+        data, status = _normalised(J, u, y, u_min)
+        if data is None:
+            return J, status
+        uh, _, r, _ = data
+        dJ = r[:, None] * uh  # = np.outer(r, uh)
+        J_new = J + (dJ if step == 1.0 else step * dJ)
+    if not np.isfinite(J_new).all():
+        return J, UpdateStatus.NONFINITE
+    return J_new, status
 
 
 # ----------------------------------------------------------------------------- SR1, DFP, BFGS
@@ -259,68 +320,116 @@ def _quasi_newton(kind, J, u, y, step, eps, u_min, Q, full_output):
     """Shared body of ``sr1``, ``dfp``, ``bfgs``; see the module docstring."""
     _check_step(step)
     J, u, y = check_shapes(J, u, y)
-    Q, C = _identification(J, Q)
+    Q, _ = _identification(J, Q)
+    J_new, status = _quasi_newton_checked(kind, J, u, y, step, eps, u_min, Q)
+    return (J_new, status) if full_output else J_new
+
+
+def _quasi_newton_checked(kind, J, u, y, step, eps, u_min, Q):
+    """``_quasi_newton`` on checked arrays and a valid frame ``Q`` (p, q), or None for the
+    polar factor of J: ``(J_new, status)``."""
+    with np.errstate(all="ignore"):
+        if Q is None:
+            Q = _polar_Q(J)
+        out = _qn_body(kind, J, u, y, step, eps, u_min, Q)
+    J_new, status = out
+    if status is UpdateStatus.UPDATED and not np.isfinite(J_new).all():
+        return J, UpdateStatus.NONFINITE
+    return out
+
+
+def _qn_body(kind, J, u, y, step, eps, u_min, Q):
     data, status = _normalised(J, u, y, u_min)
     if data is None:
-        return _result(J, J, status, full_output)
-    uh, yh, _ = data
+        return J, status
+    uh, yh, _, n_yh = data
     q = J.shape[1]
-    with np.errstate(all="ignore"):
-        P_D = Q.T @ Q
-        S = P_D @ (0.5 * (C + C.T)) @ P_D
-        J_pre = J + Q @ (S - C)  # = Q S + (I - Q Q^T) J; = J when Q^T J = S
-        r = yh - J_pre @ uh
-        sv = np.linalg.svd(S, compute_uv=False) if np.all(np.isfinite(S)) else np.array([np.inf])
-        sv = sv[sv > q * _EPS_MACH * sv[0]] if sv[0] > 0 else sv[:0]
-        mu = float(np.exp(np.mean(np.log(sv)))) if sv.size else 1.0  # typical gain of S
-        u_perp = uh - P_D @ uh
-        S_c = S + mu * (np.eye(q) - P_D)  # completed core (q, q)
-        c = Q.T @ yh + mu * u_perp  # "y seen in the domain"; = S_c u when y = J_pre u
-        r_perp = r - Q @ (Q.T @ r)  # the residual outside range(Q)
-    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(c)) and np.isfinite(mu)):
-        return _result(J, J, UpdateStatus.NONFINITE, full_output)
-    if _norm(r) <= 4.0 * _EPS_MACH * (_norm(yh) + _norm(J_pre @ uh)):
-        return _result(J, J_pre, UpdateStatus.EXACT, full_output)
-    with np.errstate(all="ignore"):
-        dS = _core_update(kind, S_c, uh, c, eps)
-        if dS is None:
-            return _result(J, J, UpdateStatus.DEGENERATE, full_output)
-        if kind == "sr1":
-            v = uh  # outside range(Q) there is no symmetry: Broyden's least change
-        else:
-            v = c  # the least change in the method's weighted norm, M u = c
-        vu = float(v @ uh)
-        if not abs(vu) > eps * _norm(v):
-            return _result(J, J, UpdateStatus.DEGENERATE, full_output)
-        J_new = J_pre + step * (Q @ dS + np.outer(r_perp, v / vu))
-    return _result(J, J_new, status, full_output)
+    QT = Q.T
+    C = QT @ J
+    P_D = QT @ Q
+    S = P_D @ (0.5 * (C + C.T)) @ P_D
+    J_pre = J + Q @ (S - C)  # = Q S + (I - Q Q^T) J; = J when Q^T J = S
+    Jpu = J_pre @ uh
+    r = yh - Jpu
+    if math.isfinite(float(S.sum())) or np.isfinite(S).all():
+        _, sv, _, info = _lapack.dgesdd(S, compute_uv=0)  # = np.linalg.svd(S, compute_uv=False)
+        if info != 0:
+            sv = np.linalg.svd(S, compute_uv=False)
+        sv = sv.tolist()
+    else:
+        sv = [_INF]
+    mu = 1.0  # typical gain of S: the geometric mean of its non-zero singular values
+    if sv[0] > 0:
+        tol = q * _EPS_MACH * sv[0]
+        logs = 0.0
+        n = 0
+        for x in sv:
+            if x > tol:
+                logs += math.log(x)
+                n += 1
+        if n:
+            mu = math.exp(logs / n)
+    u_perp = uh - P_D @ uh
+    S_c = S + mu * (_eye(q) - P_D)  # completed core (q, q)
+    c = QT @ yh + mu * u_perp  # "y seen in the domain"; = S_c u when y = J_pre u
+    r_perp = r - Q @ (QT @ r)  # the residual outside range(Q)
+    ss_r = float(r @ r)
+    ss_c = float(c @ c)
+    if not (ss_r < _INF and ss_c < _INF) and not (
+        np.isfinite(r).all() and np.isfinite(c).all()
+    ):
+        return J, UpdateStatus.NONFINITE
+    if not math.isfinite(mu):
+        return J, UpdateStatus.NONFINITE
+    if _norm_ss(r, ss_r) <= 4.0 * _EPS_MACH * (n_yh + _norm(Jpu)):
+        return J_pre, UpdateStatus.EXACT
+    n_uh = _norm(uh)
+    n_c = _norm_ss(c, ss_c)
+    dS = _core_update(kind, S_c, uh, c, eps, n_uh, n_c)
+    if dS is None:
+        return J, UpdateStatus.DEGENERATE
+    if kind == "sr1":
+        v, n_v = uh, n_uh  # outside range(Q) there is no symmetry: Broyden's least change
+    else:
+        v, n_v = c, n_c  # the least change in the method's weighted norm, M u = c
+    vu = float(v @ uh)
+    if not abs(vu) > eps * n_v:
+        return J, UpdateStatus.DEGENERATE
+    dJ = Q @ dS + r_perp[:, None] * (v / vu)
+    return J_pre + (dJ if step == 1.0 else step * dJ), status
 
 
-def _core_update(kind, A, s, ya, eps):
+def _core_update(kind, A, s, ya, eps, ns=None, n_ya=None):
     """Textbook update ``dA`` of the symmetric core ``A (k, k)`` with the pair ``(s, ya)``,
-    or None when a denominator fails its test (skip). Zero when ``A s = ya``."""
-    rr = ya - A @ s
-    if not np.any(rr):
+    or None when a denominator fails its test (skip). Zero when ``A s = ya``.
+    ``ns``, ``n_ya``: ``|s|``, ``|ya|`` if already known."""
+    As = A @ s
+    rr = ya - As
+    if not rr.any():
         return np.zeros_like(A)
-    ns = _norm(s)
+    if ns is None:
+        ns = _norm(s)
     if kind == "sr1":
         den = float(rr @ s)
         if not abs(den) > eps * _norm(rr) * ns:
             return None
-        return np.outer(rr, rr / den)
+        return rr[:, None] * (rr / den)
     den = float(ya @ s)
-    if not abs(den) > eps * _norm(ya) * ns:
+    if n_ya is None:
+        n_ya = _norm(ya)
+    if not abs(den) > eps * n_ya * ns:
         return None
     cd = ya / den
     if kind == "dfp":
-        return np.outer(rr, cd) + np.outer(ya, rr / den) - float(rr @ s) * np.outer(cd, cd)
-    As = A @ s
-    dA = np.outer(ya, cd)
-    if np.any(As):
+        return (
+            rr[:, None] * cd + ya[:, None] * (rr / den) - float(rr @ s) * (cd[:, None] * cd)
+        )
+    dA = ya[:, None] * cd
+    if As.any():
         sAs = float(s @ As)
         if not abs(sAs) > eps * _norm(As) * ns:
             return None
-        dA = dA - np.outer(As, As / sAs)
+        dA = dA - As[:, None] * (As / sAs)
     return dA
 
 

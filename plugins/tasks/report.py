@@ -78,7 +78,7 @@ class ReportConfig:
         unknown = [e for e in self.experiments if e not in SECTION_EXPERIMENTS]
         if unknown:
             raise ValueError(
-                f"no report section reads experiment(s) {unknown}; known: {SECTION_EXPERIMENTS}"
+                f"experiments: no report section reads {unknown}; allowed: {SECTION_EXPERIMENTS}"
             )
         if self.max_runs < 1:
             raise ValueError(f"max_runs must be >= 1, got {self.max_runs}")
