@@ -251,8 +251,9 @@ def initial_jacobian(
         Y.append(s - s_prev)
         s_prev = s
         total += u
-    U_arr, Y_arr = np.array(U).T, np.array(Y).T  # (q, n), (p, n)
-    J0 = Y_arr @ np.linalg.pinv(U_arr)
+    from rodexp.plugins.estimators.init import jacobian_from_moves
+
+    J0 = jacobian_from_moves(np.array(U), np.array(Y))  # least squares; rank-checked
     if init.return_to_start and np.any(total != 0):
         obs = backend.apply(-total)
     return J0, obs
