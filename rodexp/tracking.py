@@ -202,14 +202,18 @@ class Tracker:
         record: dict[str, Any] = {"t": now_ms / 1000.0}
         if step is not None:
             record["step"] = int(step)
+        new = []
         for key, value in metrics.items():
             v = _finite(value)
             if v is None:
                 record[key] = None if value is None else str(value)
                 continue  # MLflow rejects NaN/inf in some stores: kept in the local file only
             record[key] = v
-            self._pending.append(Metric(key=key, value=v, timestamp=now_ms, step=int(step or 0)))
-        self._jsonl.write(json.dumps(record) + "\n")
+            new.append(Metric(key=key, value=v, timestamp=now_ms, step=int(step or 0)))
+        line = json.dumps(record) + "\n"
+        # both in one go (two C calls), so an interrupt cannot split a step's metrics
+        self._jsonl.write(line)
+        self._pending.extend(new)
         if (
             len(self._pending) >= self.flush_every_n
             or time.monotonic() - self._last_flush >= self.flush_every_s
@@ -217,12 +221,12 @@ class Tracker:
             self.flush()
 
     def flush(self) -> None:
+        """Send the pending metrics; a batch leaves the queue only once MLflow has it, so an
+        interrupt (Ctrl-C) during a send loses nothing: the final flush sends it again."""
         while self._pending:
-            batch, self._pending = (
-                self._pending[:MAX_BATCH_METRICS],
-                self._pending[MAX_BATCH_METRICS:],
-            )
+            batch = self._pending[:MAX_BATCH_METRICS]
             _retry(self.client.log_batch, self.run_id, metrics=batch)
+            del self._pending[: len(batch)]
         self._last_flush = time.monotonic()
 
     # -- params, tags, artifacts ---------------------------------------------------------

@@ -88,5 +88,8 @@ def test_sigint_marks_run_killed_and_keeps_data(outputs):
     assert run.info.status == "KILLED"
     client = MlflowClient("sqlite:///" + str(outputs / "mlflow.db"))
     n_local = sum(1 for r in recovery.read_jsonl(run_dir / "metrics.jsonl") if "T2" in r)
-    assert len(client.get_metric_history(run.info.run_id, "T2")) == n_local >= 100
+    n_mlflow = len({h.step for h in client.get_metric_history(run.info.run_id, "T2")})
+    # every step in the local file reached MLflow, but for at most the one being written at
+    # the instant of the interrupt (between the file write and the queue append)
+    assert n_local >= 100 and n_local - 1 <= n_mlflow <= n_local, (n_local, n_mlflow)
     assert json.loads((run_dir / "metrics.jsonl").read_text().splitlines()[0])["step"] == 1
