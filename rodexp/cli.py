@@ -202,7 +202,7 @@ def _is_number(v: Any) -> bool:
         float(v)
     except (TypeError, ValueError):
         return False
-    return not isinstance(v, bool) or True
+    return True
 
 
 def _print_summary(cfg: Any, summary: dict, run_dir: Path, tracker: Any) -> None:

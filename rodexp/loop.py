@@ -16,7 +16,7 @@ The loop knows no rod physics and no image processing: it talks to plugins only.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -198,6 +198,22 @@ def centerline_of(
     if not np.all(np.isfinite(c)):
         raise ObservationError("centerline contains NaN or inf")
     return c
+
+
+def random_target_motion(
+    backend: Any, obs: Observation, rng: np.random.Generator, limits: np.ndarray
+) -> Iterator[Observation]:
+    """Endless random motion from ``obs``: a random feasible target (``backend.sample_r``),
+    reached in equal increments no larger than ``limits`` (q,) per DOF, then the next one.
+    Yields the observation after every increment (for datasets and feature fitting)."""
+    r = np.asarray(obs.r, dtype=float)
+    while True:
+        delta = np.asarray(backend.sample_r(rng), dtype=float) - r
+        n_sub = max(1, int(np.ceil(np.max(np.abs(delta) / limits))))
+        for _ in range(n_sub):
+            obs = backend.apply(delta / n_sub)
+            yield obs
+        r = np.asarray(obs.r, dtype=float)
 
 
 def encode(features: Any, c: np.ndarray) -> np.ndarray:

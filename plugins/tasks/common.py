@@ -70,24 +70,17 @@ def random_motion_centerlines(
     every intermediate shape recorded. With an ``extractor`` (camera observations) each
     centerline is extracted from the frame, in pixels, as the servo loop will see it.
     Returns (C (n, N, 2), R (n, q))."""
-    from rodexp.loop import centerline_of
+    from itertools import islice
+
+    from rodexp.loop import centerline_of, random_target_motion
 
     obs = backend.reset()
-    is_ang = np.asarray(backend.dof_is_angular, dtype=bool)
-    limits = np.where(is_ang, max_step_rad, max_step_m)
+    limits = np.where(np.asarray(backend.dof_is_angular, dtype=bool), max_step_rad, max_step_m)
     C, R = [], []
-    r = np.asarray(obs.r, dtype=float)
-    while len(C) < n:
-        target = np.asarray(backend.sample_r(rng), dtype=float)
-        delta = target - r
-        n_sub = max(1, int(np.ceil(np.max(np.abs(delta) / limits))))
-        for _ in range(n_sub):
-            obs = backend.apply(delta / n_sub)
-            C.append(centerline_of(obs, extractor, previous=C[-1] if C else None))
-            R.append(np.asarray(obs.r, dtype=float))
-            if len(C) >= n:
-                break
-        r = np.asarray(obs.r, dtype=float)
+    motion = random_target_motion(backend, obs, rng, limits)
+    for obs in islice(motion, n):
+        C.append(centerline_of(obs, extractor, previous=C[-1] if C else None))
+        R.append(np.asarray(obs.r, dtype=float))
     return np.array(C), np.array(R)
 
 

@@ -21,12 +21,14 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from itertools import islice
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from rodexp.interfaces import Observation, ObservationError
+from rodexp.loop import random_target_motion
 
 __all__ = ["TargetRecord", "record_target", "collect_dataset", "replay"]
 
@@ -94,29 +96,21 @@ def collect_dataset(backend: Any, n: int, rng: np.random.Generator, extractor: A
         (out / "frames").mkdir(parents=True, exist_ok=True)
     C, R, RC, files, images = [], [], [], [], []
     n_failed = 0
-    r = np.asarray(obs.r, dtype=float)
-    while len(R) < n:
-        target = np.asarray(backend.sample_r(rng), dtype=float)
-        delta = target - r
-        n_sub = max(1, int(np.ceil(np.max(np.abs(delta) / step))))
-        for _ in range(n_sub):
-            obs = backend.apply(delta / n_sub)
-            R.append(np.asarray(obs.r, dtype=float))
-            if out is not None:
-                name = f"frames/{len(R) - 1:06d}.png"
-                cv2.imwrite(str(out / name), obs.image)
-                files.append(name)
-            else:
-                images.append(obs.image)
-            if extractor is not None:
-                try:
-                    C.append(np.asarray(extractor.extract(obs.image), dtype=float))
-                    RC.append(R[-1])
-                except ObservationError:
-                    n_failed += 1
-            if len(R) >= n:
-                break
-        r = np.asarray(obs.r, dtype=float)
+    motion = random_target_motion(backend, obs, rng, step)
+    for obs in islice(motion, n):
+        R.append(np.asarray(obs.r, dtype=float))
+        if out is not None:
+            name = f"frames/{len(R) - 1:06d}.png"
+            cv2.imwrite(str(out / name), obs.image)
+            files.append(name)
+        else:
+            images.append(obs.image)
+        if extractor is not None:
+            try:
+                C.append(np.asarray(extractor.extract(obs.image), dtype=float))
+                RC.append(R[-1])
+            except ObservationError:
+                n_failed += 1
     result: dict[str, Any] = {
         "C": np.array(C) if extractor is not None else None,
         "R": np.array(R),
