@@ -9,6 +9,7 @@ defaults:
   - features: dae          # the paper's autoencoder (features=pca for the baseline)
   - estimator: r1
   - controller: mpc
+  - planner: none          # the global layer above the local servo (none: the paper's)
   - _self_
 
 seed: 0

@@ -26,12 +26,20 @@ from typing import Any
 
 from rodexp import registry
 
-GROUPS = ("backend", "centerline", "features", "estimator", "controller", "task")
+GROUPS = registry.KINDS
 
 
 def conf_dir() -> str:
-    """Absolute path of the packaged configs (works editable, as a wheel, from any cwd)."""
+    """Absolute path of the packaged configs (works editable, as a wheel, from any cwd).
+
+    Also registers the config nodes of plugins without a YAML file (once), so that a
+    ``hydra.compose`` on this folder (a notebook, a test) sees every plugin as the command
+    line does."""
+    _register_plugin_configs()
     return str(Path(str(resources.files("rodexp.conf"))).resolve())
+
+
+_configs_registered = False
 
 
 def _register_plugin_configs() -> None:
@@ -41,8 +49,12 @@ def _register_plugin_configs() -> None:
 
     from hydra.core.config_store import ConfigStore
 
+    global _configs_registered
+    if _configs_registered:
+        return
+    _configs_registered = True
     cs = ConfigStore.instance()
-    root = Path(conf_dir())
+    root = Path(str(resources.files("rodexp.conf"))).resolve()
     for kind in GROUPS:
         for name in registry.available(kind):
             if (root / kind / f"{name}.yaml").exists():

@@ -28,6 +28,7 @@ from rodexp.interfaces import (
     Observation,
     ObservationError,
     SolverError,
+    StepConstraints,
 )
 
 
@@ -68,6 +69,8 @@ class ServoConfig:
       (end this target). After ``max_bad_frames`` bad frames in a row the target is aborted.
       The motion made since the last good frame is accumulated, so the next estimator
       update uses the pair (sum of u, s_new - s_last_good).
+    explore_after_plan: with a planner, estimate J_0 again by exploratory moves where the
+      planned path ends (J_0 from the start pose describes the start, not the arrival).
     divergence_ratio / divergence_patience: the estimator is declared diverging when its
       a-priori prediction error exceeds ``divergence_ratio`` x ||y|| (plus 1e-12) for
       ``divergence_patience`` steps in a row, or J is not finite; it is then reset to J_0
@@ -85,6 +88,7 @@ class ServoConfig:
     divergence_ratio: float = 20.0
     divergence_patience: int = 3
     max_estimator_resets: int = 5
+    explore_after_plan: bool = True
 
     def validate(self) -> None:
         allowed = ("hold", "skip", "abort")
@@ -110,6 +114,10 @@ class ServoResult:
     message: str = ""
     n_bad_frames: int = 0
     n_estimator_resets: int = 0
+    n_limit_steps: int = 0  # steps where a workspace, angle or stretch limit bound the command
+    steps_plan: int = 0  # steps spent following the planner's waypoints (part of ``steps``)
+    steps_explore: int = 0  # exploratory steps for J_0 after the plan (part of ``steps``)
+    r_final: np.ndarray | None = None  # the pose at the end
 
 
 def saturate(
@@ -275,6 +283,255 @@ def initial_jacobian(
     return J0, obs
 
 
+class _Run:
+    """The state of one servo run: the last good frame, the counters and the history.
+
+    ``step(u, phase)`` carries out one control period (apply, observe, update the estimator,
+    metrics) and returns False when the run must end (``reason`` says why).
+    """
+
+    def __init__(self, backend, features, estimator, c_star, cfg, obs, J0, extractor, on_step):
+        self.backend, self.features, self.estimator = backend, features, estimator
+        self.cfg, self.extractor, self.on_step = cfg, extractor, on_step
+        self.c_star = c_star
+        self.s_star = encode(features, c_star)
+        q = backend.q
+        self.is_ang = np.asarray(getattr(backend, "dof_is_angular", np.zeros(q, bool)), bool)
+        self.max_step = np.where(self.is_ang, cfg.max_angular_step_rad, cfg.max_linear_step_m)
+        self.constrained = callable(getattr(backend, "step_constraints", None))
+        # J0 None: a planner run that estimates J_0 where its path ends (see servo)
+        self.J0 = np.zeros((self.s_star.size, q)) if J0 is None else np.array(J0, dtype=float)
+        self.j_ready = J0 is not None  # the estimator holds an estimate
+        if self.j_ready:
+            estimator.reset(self.J0.copy())
+        self.c = centerline_of(obs, extractor)
+        self.s = encode(features, self.c)
+        self.r = np.asarray(obs.r, dtype=float).copy()
+        self.s_hat = self.s.copy()
+        self.history: dict[str, list[float]] = {
+            k: [] for k in (
+                "T1", "T2", "T3", "u_norm", "e_norm", "saturated", "step_ms", "extract_ms",
+                "u_rel", "limit", "phase",
+            )
+        }
+        self.centerlines = [self.c]
+        self.T3 = metrics.t3(self.c, c_star)
+        self.k = 0
+        self.reason, self.message, self.done = "max_steps", "", False
+        self.n_clamped = self.n_saturated = self.n_bad = self.n_resets = self.n_limit = 0
+        self.bad_in_row = self.diverging_in_row = 0
+        self.holding = False
+        self.u_since = np.zeros(q)  # motion since the last good frame
+        self.steps_in: dict[str, int] = {}
+
+    def constraints(self):
+        return self.backend.step_constraints(self.max_step) if self.constrained else None
+
+    def step(self, u: np.ndarray, sat: bool, step_ms: float, phase: int,
+             binding: bool = False) -> bool:
+        """One control period with the (already limited) command ``u``."""
+        cfg, backend = self.cfg, self.backend
+        self.k += 1
+        try:
+            obs = backend.apply(u)
+        except InfeasibleCommandError as exc:
+            # the backend refused (on_infeasible=raise): this target ends, not converged
+            self.reason, self.message = "infeasible", str(exc)
+            return False
+        except SolverError as exc:
+            self.reason, self.message = "solver_error", str(exc)
+            return False
+        clamped = bool(obs.info.get("clamped", False))
+        self.n_clamped += int(clamped)
+        self.n_saturated += int(sat)
+        u_applied_now = np.asarray(obs.info.get("u_applied", u), dtype=float)
+        self.r = np.asarray(obs.r, dtype=float).copy()
+        self.u_since = self.u_since + u_applied_now
+        t_extract = time.perf_counter()
+        try:
+            c = centerline_of(obs, self.extractor, previous=self.c)
+            t_step = time.perf_counter()
+            extract_ms = (t_step - t_extract) * 1e3
+            s_new = encode(self.features, c)
+        except ObservationError as exc:
+            self.n_bad += 1
+            self.bad_in_row += 1
+            if cfg.on_bad_observation == "abort" or self.bad_in_row > cfg.max_bad_frames:
+                self.reason = "bad_observation"
+                self.message = f"{self.bad_in_row} bad frame(s): {exc}"
+                return False
+            self.holding = cfg.on_bad_observation == "hold"
+            return True
+        self.c = c
+        self.bad_in_row, self.holding = 0, False
+        u_applied, self.u_since = self.u_since, np.zeros(backend.q)
+        y = s_new - self.s
+        T1 = T2 = float("nan")
+        if phase == PHASE_SERVO:  # following a plan or exploring needs no estimate
+            estimator = self.estimator
+            J_prior = np.array(estimator.J, copy=True)
+            J_new = np.asarray(estimator.update(u_applied, y))
+            step_ms += (time.perf_counter() - t_step) * 1e3
+            T2 = metrics.t2(y, J_prior, u_applied)
+            # an estimate that is not finite or has grown by 1e6 over J_0 is reset at once
+            blown_up = not np.all(np.isfinite(J_new)) or (
+                np.linalg.norm(J_new) > 1e6 * max(np.linalg.norm(self.J0), 1e-300)
+            )
+            if blown_up or T2 > cfg.divergence_ratio * np.linalg.norm(y) + 1e-12:
+                self.diverging_in_row += 1
+            else:
+                self.diverging_in_row = 0
+            if self.diverging_in_row >= cfg.divergence_patience or blown_up:
+                self.n_resets += 1
+                self.diverging_in_row = 0
+                if self.n_resets > cfg.max_estimator_resets:
+                    self.reason = "diverged"
+                    self.message = f"estimator reset {self.n_resets - 1} times"
+                    return False
+                estimator.reset(self.J0)
+            self.s_hat = self.s_hat + J_prior @ u_applied  # a-priori J: see metrics.t1
+            T1 = metrics.t1(s_new, self.s_hat)
+        else:
+            self.s_hat = s_new.copy()  # T1 integrates from where the local servo starts
+        self.s = s_new
+        self.T3 = metrics.t3(c, self.c_star)
+        limit = clamped or binding
+        self.n_limit += int(limit)
+        row = {
+            "T1": T1,
+            "T2": T2,
+            "T3": self.T3,
+            "u_norm": float(np.linalg.norm(u_applied)),
+            "e_norm": float(np.linalg.norm(self.s_star - self.s)),
+            "saturated": float(sat),
+            "step_ms": step_ms,
+            "extract_ms": extract_ms,
+            "u_rel": float(np.max(np.abs(u_applied) / self.max_step)) if u.size else 0.0,
+            "limit": float(limit),
+            "phase": float(phase),
+        }
+        for key, value in row.items():
+            self.history[key].append(value)
+        self.centerlines.append(c)
+        if self.on_step is not None:
+            self.on_step(self.k, row)
+        if metrics.converged(c, self.c_star, cfg.tol):
+            self.reason, self.done = "converged", True
+            return False
+        return True
+
+    def limited(self, u_raw: np.ndarray, cons: Any) -> tuple[np.ndarray, bool, bool]:
+        """The command the robot receives: ``u_raw`` within the step limits (saturation),
+        and whether a workspace, angle or stretch limit binds it (diagnosis)."""
+        cfg = self.cfg
+        u, sat = saturate(u_raw.reshape(-1), self.is_ang, cfg.max_linear_step_m,
+                          cfg.max_angular_step_rad, cfg.saturation)
+        binding = bool(cons.binding(u_raw.reshape(-1))) if cons is not None else False
+        return u, sat, binding
+
+    def result(self, t0: float) -> ServoResult:
+        return ServoResult(
+            converged=self.done,
+            steps=self.k,
+            final_T3=self.T3,
+            final_rms=metrics.rms_point_error(self.c, self.c_star),
+            time_s=time.perf_counter() - t0,
+            history=self.history,
+            centerlines=self.centerlines,
+            J=np.array(self.estimator.J if self.j_ready else self.J0),
+            reason=self.reason,
+            n_clamped=self.n_clamped,
+            n_saturated=self.n_saturated,
+            message=self.message,
+            n_bad_frames=self.n_bad,
+            n_estimator_resets=self.n_resets,
+            n_limit_steps=self.n_limit,
+            steps_plan=self.steps_in.get("plan", 0),
+            steps_explore=self.steps_in.get("explore", 0),
+            r_final=self.r.copy(),
+        )
+
+
+PHASE_SERVO, PHASE_PLAN, PHASE_EXPLORE = 0, 1, 2
+
+
+def _follow(run: _Run, waypoints: np.ndarray, max_steps: int, reach_tol: float = 1e-3,
+            patience: int = 3) -> bool:
+    """Move through ``waypoints`` (K, q) in straight lines at the step limits (the direction
+    kept), projected onto the backend's limits when it states them. A waypoint counts as
+    reached within ``reach_tol`` steps of it, or when the motion towards it stops making
+    progress for ``patience`` steps (a limit in the way): the local servo takes over from
+    there. Returns False when the run must end (converged, failed, out of steps)."""
+    start = run.k
+    for wp in np.asarray(waypoints, dtype=float).reshape(-1, run.backend.q):
+        best, stuck = np.inf, 0
+        while run.k - start < max_steps and run.k < run.cfg.max_steps:
+            d = wp - run.r
+            dist = float(np.max(np.abs(d) / run.max_step))
+            if dist <= reach_tol:
+                break
+            if dist < best - 1e-3:
+                best, stuck = dist, 0
+            else:
+                stuck += 1
+                if stuck >= patience:
+                    break
+            t_step = time.perf_counter()
+            cons = run.constraints()
+            if run.holding:
+                u, sat, binding = np.zeros(run.backend.q), False, False
+            else:
+                u_des = d / max(dist, 1.0)  # at most one maximal step along the line
+                if cons is not None and cons.violation(u_des) > 0:
+                    u_des = project(u_des, cons)
+                u, sat, binding = run.limited(u_des, cons)
+            if not run.step(u, sat, (time.perf_counter() - t_step) * 1e3, PHASE_PLAN, binding):
+                return False
+        if run.k >= run.cfg.max_steps:
+            return False
+    return True
+
+
+def _explore(run: _Run, init: JacobianInit) -> bool:
+    """J_0 at the current pose by exploratory +a/-a moves along each DOF (the same moves as
+    :func:`initial_jacobian`), each one a counted step of the run; the estimator restarts
+    from it. Returns False when the run must end."""
+    q = run.backend.q
+    amp = np.where(run.is_ang, init.amplitude_rad, init.amplitude_m)
+    from rodexp.plugins.estimators.init import jacobian_from_moves
+
+    U, Y = [], []
+    for i in range(2 * q):
+        u = np.zeros(q)
+        u[i // 2] = amp[i // 2] if i % 2 == 0 else -amp[i // 2]
+        cons = run.constraints()
+        if cons is not None and cons.violation(u) > 0:
+            u = -u  # explore away from a limit
+        s_before, r_before = run.s.copy(), run.r.copy()
+        if not run.step(u, False, 0.0, PHASE_EXPLORE):
+            return False
+        if run.bad_in_row == 0:
+            U.append(run.r - r_before)
+            Y.append(run.s - s_before)
+    try:
+        run.J0 = jacobian_from_moves(np.array(U), np.array(Y))
+    except ValueError:
+        pass  # too few good moves (bad frames): keep the J_0 the run has
+    run.estimator.reset(run.J0.copy())
+    run.j_ready = True
+    return True
+
+
+def project(u: np.ndarray, cons: StepConstraints) -> np.ndarray:
+    """The feasible increment nearest to ``u``: argmin |v - u|^2 s.t. the constraints (a
+    small QP, quadprog). Falls back to ``u`` clipped to the box if the QP has no solution."""
+    from rodexp.qp import solve_qp
+
+    q = u.size
+    v = solve_qp(np.eye(q), u, cons)
+    return v if v is not None else np.clip(u, cons.lower, cons.upper)
+
+
 def servo(
     backend: Any,
     features: Any,
@@ -286,6 +543,7 @@ def servo(
     J0: np.ndarray,
     extractor: Any = None,
     on_step: Callable[[int, dict[str, float]], None] | None = None,
+    planner: Any = None,
 ) -> ServoResult:
     """Drive the rod from the shape in ``obs`` to ``c_star``; returns the run's result.
 
@@ -296,129 +554,53 @@ def servo(
     failed rod solve ends the servo for this target as not converged, with ``reason`` and
     ``message`` saying why; with ``on_infeasible=clamp`` the backend clips instead and the
     clipped steps are counted in ``n_clamped``.
+
+    With a ``planner`` (the global layer): first the planner's waypoints are followed
+    (``steps_plan``; the estimator is not updated meanwhile), then J_0 is estimated at the
+    arrival by exploratory moves (``steps_explore``) when ``J0`` is None or
+    ``cfg.explore_after_plan`` is set, then the local servo finishes. Every one of these
+    steps counts against ``cfg.max_steps``. Without a planner the run is the paper's local
+    servo from ``obs`` with ``J0`` (whose exploratory moves the caller made beforehand).
     """
     c_star = np.asarray(c_star, dtype=float)
-    s_star = encode(features, c_star)
-    is_ang = np.asarray(getattr(backend, "dof_is_angular", np.zeros(backend.q, bool)), bool)
     bind = getattr(estimator, "bind", None)
     if callable(bind):  # estimators that need the backend (the finite-difference oracle)
         bind(backend, features)
-    estimator.reset(np.array(J0, dtype=float))
-    c = centerline_of(obs, extractor)
-    s = encode(features, c)
-    s_hat = s.copy()
-    history: dict[str, list[float]] = {
-        k: [] for k in (
-            "T1", "T2", "T3", "u_norm", "e_norm", "saturated", "step_ms", "extract_ms"
-        )
-    }
-    centerlines = [c]
+    run = _Run(backend, features, estimator, c_star, cfg, obs, J0, extractor, on_step)
     t0 = time.perf_counter()
-    T3 = metrics.t3(c, c_star)
-    if metrics.converged(c, c_star, cfg.tol):
-        return ServoResult(True, 0, T3, metrics.rms_point_error(c, c_star), 0.0, history,
-                           centerlines, estimator.J, "converged")
-    reason, message = "max_steps", ""
-    done = False
-    k = 0
-    n_clamped = n_saturated = n_bad = n_resets = 0
-    bad_in_row = diverging_in_row = 0
-    holding = False
-    u_since = np.zeros(backend.q)  # motion since the last good frame
-    J0 = np.array(J0, dtype=float)
-    for k in range(1, cfg.max_steps + 1):
+    if metrics.converged(run.c, c_star, cfg.tol):
+        run.reason, run.done = "converged", True
+        return run.result(t0)
+    going = True
+    if planner is not None:
+        waypoints = np.asarray(planner.plan(run.s_star, c_star, run.r, run.s, run.c), float)
+        if waypoints.size:
+            k0 = run.k
+            going = _follow(run, waypoints, cfg.max_steps)
+            run.steps_in["plan"] = run.k - k0
+        if going and (J0 is None or (waypoints.size and cfg.explore_after_plan)):
+            if cfg.jacobian_init.method == "explore":
+                k0 = run.k
+                going = _explore(run, cfg.jacobian_init)
+                run.steps_in["explore"] = run.k - k0
+            else:  # identity or random: no moves
+                run.J0, _ = initial_jacobian(backend, features, cfg.jacobian_init,
+                                             run.s.size, obs, extractor)
+                estimator.reset(run.J0.copy())
+                run.j_ready = True
+    elif J0 is None:
+        raise ValueError("servo without a planner needs J0")
+    accepts = bool(getattr(controller, "accepts_constraints", False))
+    while going and run.k < cfg.max_steps:
         t_step = time.perf_counter()
-        if holding:
-            u, sat = np.zeros(backend.q), False
+        cons = run.constraints()
+        if run.holding:
+            u, sat, binding = np.zeros(backend.q), False, False
         else:
-            u_raw = np.asarray(controller.command(s, s_star, estimator.J), dtype=float)
-            u, sat = saturate(
-                u_raw.reshape(-1), is_ang, cfg.max_linear_step_m, cfg.max_angular_step_rad,
-                cfg.saturation,
-            )
-        step_ms = (time.perf_counter() - t_step) * 1e3
-        try:
-            obs = backend.apply(u)
-        except InfeasibleCommandError as exc:
-            # the backend refused (on_infeasible=raise): this target ends, not converged
-            reason, message = "infeasible", str(exc)
-            break
-        except SolverError as exc:
-            reason, message = "solver_error", str(exc)
-            break
-        n_clamped += int(bool(obs.info.get("clamped", False)))
-        n_saturated += int(sat)
-        u_since = u_since + np.asarray(obs.info.get("u_applied", u), dtype=float)
-        t_extract = time.perf_counter()
-        try:
-            c = centerline_of(obs, extractor, previous=c)
-            t_step = time.perf_counter()
-            extract_ms = (t_step - t_extract) * 1e3
-            s_new = encode(features, c)
-        except ObservationError as exc:
-            n_bad += 1
-            bad_in_row += 1
-            if cfg.on_bad_observation == "abort" or bad_in_row > cfg.max_bad_frames:
-                reason, message = "bad_observation", f"{bad_in_row} bad frame(s): {exc}"
-                break
-            holding = cfg.on_bad_observation == "hold"
-            continue
-        bad_in_row, holding = 0, False
-        u_applied, u_since = u_since, np.zeros(backend.q)
-        y = s_new - s
-        J_prior = np.array(estimator.J, copy=True)
-        J_new = np.asarray(estimator.update(u_applied, y))
-        step_ms += (time.perf_counter() - t_step) * 1e3
-        T2 = metrics.t2(y, J_prior, u_applied)
-        # an estimate that is not finite or has grown by 1e6 over J_0 is reset at once
-        blown_up = not np.all(np.isfinite(J_new)) or (
-            np.linalg.norm(J_new) > 1e6 * max(np.linalg.norm(J0), 1e-300)
-        )
-        if blown_up or T2 > cfg.divergence_ratio * np.linalg.norm(y) + 1e-12:
-            diverging_in_row += 1
-        else:
-            diverging_in_row = 0
-        if diverging_in_row >= cfg.divergence_patience or blown_up:
-            n_resets += 1
-            diverging_in_row = 0
-            if n_resets > cfg.max_estimator_resets:
-                reason, message = "diverged", f"estimator reset {n_resets - 1} times"
-                break
-            estimator.reset(J0)
-        s_hat = s_hat + J_prior @ u_applied  # a-priori J: see metrics.t1
-        s = s_new
-        T3 = metrics.t3(c, c_star)
-        row = {
-            "T1": metrics.t1(s, s_hat),
-            "T2": T2,
-            "T3": T3,
-            "u_norm": float(np.linalg.norm(u_applied)),
-            "e_norm": float(np.linalg.norm(s_star - s)),
-            "saturated": float(sat),
-            "step_ms": step_ms,
-            "extract_ms": extract_ms,
-        }
-        for key, value in row.items():
-            history[key].append(value)
-        centerlines.append(c)
-        if on_step is not None:
-            on_step(k, row)
-        if metrics.converged(c, c_star, cfg.tol):
-            reason, done = "converged", True
-            break
-    return ServoResult(
-        converged=done,
-        steps=k,
-        final_T3=T3,
-        final_rms=metrics.rms_point_error(c, c_star),
-        time_s=time.perf_counter() - t0,
-        history=history,
-        centerlines=centerlines,
-        J=np.array(estimator.J),
-        reason=reason,
-        n_clamped=n_clamped,
-        n_saturated=n_saturated,
-        message=message,
-        n_bad_frames=n_bad,
-        n_estimator_resets=n_resets,
-    )
+            if accepts:
+                u_raw = controller.command(run.s, run.s_star, estimator.J, constraints=cons)
+            else:
+                u_raw = controller.command(run.s, run.s_star, estimator.J)
+            u, sat, binding = run.limited(np.asarray(u_raw, dtype=float), cons)
+        going = run.step(u, sat, (time.perf_counter() - t_step) * 1e3, PHASE_SERVO, binding)
+    return run.result(t0)

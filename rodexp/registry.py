@@ -1,7 +1,8 @@
 """Plugin registry: kinds, register / create / available, entry-point discovery.
 
 Every part of the servo loop is a plugin of one *kind* (``backend``, ``centerline``,
-``features``, ``estimator``, ``controller``, ``task``) registered under a *name*.
+``features``, ``estimator``, ``controller``, ``planner``, ``task``) registered under a
+*name*.
 
 Built-in plugins are declared as entry points in ``pyproject.toml`` (group
 ``rodexp.<kind>``), exactly as a third-party package declares its own, so listing what is
@@ -28,7 +29,9 @@ from dataclasses import dataclass
 from importlib.metadata import entry_points
 from typing import Any
 
-KINDS: tuple[str, ...] = ("backend", "centerline", "features", "estimator", "controller", "task")
+KINDS: tuple[str, ...] = (
+    "backend", "centerline", "features", "estimator", "controller", "planner", "task",
+)
 ENTRY_POINT_PREFIX = "rodexp."
 
 

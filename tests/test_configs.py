@@ -54,6 +54,19 @@ def test_every_registered_builtin_has_a_yaml():
                 assert (CONF / group / f"{name}.yaml").exists(), f"conf/{group}/{name}.yaml"
 
 
+@pytest.mark.parametrize("planner", registry.available("planner"))
+def test_every_planner_composes_from_its_schema(planner):
+    """Planners have no YAML file: their config node is their Config dataclass."""
+    cfg = _compose([f"planner={planner}"])
+    assert cfg.planner.name == planner
+    cli.validate(cfg)
+    registry.create_from_config("planner", cfg.planner)
+
+
+def test_default_planner_is_the_papers_local_servo():
+    assert _compose([]).planner.name == "none"
+
+
 def test_yaml_keys_match_schema():
     """A YAML file may not carry keys its plugin's schema does not know (nor miss none)."""
     import dataclasses

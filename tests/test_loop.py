@@ -205,3 +205,54 @@ def test_diverging_estimator_is_reset_then_target_aborted():
                      rod.reset(), feats.W @ rod.B)
     assert res.reason == "diverged" and res.n_estimator_resets == 4
     assert est.resets == 1 + 3  # the initial reset plus three divergence resets
+
+
+class GoTo:
+    """A planner that plans a straight line to a fixed pose (the loop's side of planning)."""
+
+    def __init__(self, r):
+        self.r = np.asarray(r, float)
+
+    def plan(self, s_star, c_star, r, s, c):
+        return self.r[None, :]
+
+
+def test_servo_with_a_plan_follows_explores_then_servoes():
+    rod = LinearRod(q=2)
+    feats = Proj(np.random.default_rng(4).normal(size=(4, 40)))
+    r_star = np.array([0.2, -0.15])
+    c_star = (rod.c0 + rod.B @ r_star).reshape(-1, 2)
+    cfg = loop.ServoConfig(tol=1e-6, max_steps=200)
+    res = loop.servo(rod, feats, registry.create("estimator", "r1"),
+                     registry.create("controller", "mpc"), c_star, cfg, rod.reset(), None,
+                     planner=GoTo(r_star + np.array([0.004, 0.003])))
+    assert res.converged
+    assert res.steps_plan == 21  # 0.204 m at 1 cm per step in a straight line: 20.4 steps
+    assert res.steps_explore == 4  # +/- along each of q = 2 DOFs
+    assert res.steps > res.steps_plan + res.steps_explore  # the local servo finished
+    phase = np.array(res.history["phase"])
+    assert list(phase[:21]) == [loop.PHASE_PLAN] * 21
+    assert list(phase[21:25]) == [loop.PHASE_EXPLORE] * 4
+    assert set(phase[25:]) == {loop.PHASE_SERVO}
+    # the exploration at the arrival gives the exact J of the linear rod: T2 ~ 0
+    assert np.nanmax(res.history["T2"]) < 1e-9
+    np.testing.assert_allclose(res.J, feats.W @ rod.B, rtol=1e-6)
+
+
+def test_plan_steps_count_against_the_budget():
+    rod = LinearRod(q=2)
+    feats = Proj(np.random.default_rng(4).normal(size=(4, 40)))
+    c_star = (rod.c0 + rod.B @ np.array([0.5, 0.0])).reshape(-1, 2)
+    cfg = loop.ServoConfig(tol=1e-9, max_steps=30)
+    res = loop.servo(rod, feats, registry.create("estimator", "r1"),
+                     registry.create("controller", "mpc"), c_star, cfg, rod.reset(), None,
+                     planner=GoTo([1.0, 0.0]))
+    assert not res.converged and res.steps == 30 and res.steps_plan == 30
+
+
+def test_servo_without_planner_needs_J0():
+    rod = LinearRod(q=2)
+    with pytest.raises(ValueError, match="J0"):
+        loop.servo(rod, Identity(), registry.create("estimator", "r1"),
+                   registry.create("controller", "mpc"), rod._obs().centerline + 1,
+                   loop.ServoConfig(), rod.reset(), None)

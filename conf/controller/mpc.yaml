@@ -6,3 +6,5 @@ rho: 1.0
 q_weight: 1.0e-4
 Q_diag: []
 form: discrete
+constraints: qp     # qp: workspace, angle and stretch limits inside the controller | none: the paper's
+solver: quadprog    # the QP solver (any qpsolvers name: clarabel, osqp, ...)

@@ -21,6 +21,7 @@ max_bad_frames: 10            # bad frames in a row before the target is aborted
 divergence_ratio: 20.0        # estimator diverging when T2 > ratio * |y| ...
 divergence_patience: 3        # ... this many steps in a row: it is reset to J0
 max_estimator_resets: 5
+explore_after_plan: true      # with a planner: estimate J0 again where the planned path ends
 fit:                          # how the features are fitted (cached under outputs/cache)
   samples: 3000               # centerlines from random gripper motions
   seed: 12345
@@ -28,4 +29,10 @@ fit:                          # how the features are fitted (cached under output
   max_angular_step_rad: 0.1
   model: ""                   # a saved features model: path, or the run id of a train_features run
   dataset: ""                 # fit on a generate dataset: path or run id; empty: random motions
+diagnosis:                    # why a target failed (rodexp/diagnosis.py); simulation truth only here
+  window: 10                  # the last steps looked at
+  stall_u_rel: 0.05           # stalled: median |u_i| / max step below this, no limit active
+  limit_fraction: 0.3         # limit-bound: a limit bound the command in this share of them
+  branch_steps: 1.0           # branch: final pose within this many steps of the target's pose
+difficulty_edges: [0.1, 0.2, 0.4]   # success split by initial RMS error / rod length
 plots: true

@@ -21,8 +21,28 @@ Setting its gradient (eq. 33) to zero gives the linear system
   the integral coefficients (alpha = 1 handled by the same limits). Kept for side-by-side
   comparison; for a full-column-rank J it equals ``integral``.
 
-Saturation is not applied here: the servo loop applies it in one place for every
-controller (``rodexp.loop.saturate``).
+Limits (``constraints``):
+
+- ``qp`` (default): the backend's workspace box, angle range and end-distance (stretch)
+  limit, linearised at the current pose (:class:`~rodexp.interfaces.StepConstraints`), are
+  inequality constraints of the same cost: each step solves the small QP
+  ``min 1/2 u^T (A J^T J + Q) u - B e^T J u`` s.t. the limits (quadprog by default,
+  ``solver`` names any other that qpsolvers knows). The per-step limits (the paper's
+  saturation, 1 cm and 0.1 rad) are *not* constraints of the QP: its solution is scaled
+  down to them with its direction kept, as the loop's saturation does for every controller.
+  Measured on the dual-arm layout, putting the per-step box into the QP made the servo worse
+  (0.47 against 0.63 success on 30 targets): far from the target the box-constrained
+  minimiser of a linear model sits on a corner of the box, every DOF at its limit, and the
+  linear model does not hold over such steps; the scaled Gauss-Newton direction does. The
+  scaled step stays feasible (the feasible set is convex and contains u = 0); only when the
+  current pose is already within one step of a limit and the scaled step would cross it is
+  the QP solved again with the per-step box among its constraints. When the limits leave no
+  feasible step, the unconstrained step is returned and the backend clips it.
+- ``none``: the paper's unconstrained closed form below; the loop saturates and the backend
+  clips (or refuses) what leaves its feasible set. This is the paper's variant, kept for
+  side-by-side tables (``controller.constraints=none``).
+
+Without a backend that states its limits (``step_constraints``) both are the same.
 """
 
 from __future__ import annotations
@@ -33,9 +53,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import lapack as _lapack
 
-from rodexp.interfaces import Plugin
+from rodexp.interfaces import Plugin, StepConstraints
 
 FORMS = ("discrete", "integral", "paper")
+CONSTRAINTS = ("qp", "none")
 
 
 def mpc_coefficients(H: float, alpha: float, rho: float, form: str = "discrete") -> tuple:
@@ -114,7 +135,8 @@ def _check(s, s_star, J):
 class MPCConfig:
     """H: prediction horizon (steps). alpha: discount in (0, 1]. rho: rate of the reference
     trajectory s_ref(w) = s* - exp(-rho w) e. Q = q_weight * I, or diag(Q_diag) if given
-    (length q). form: discrete | integral | paper (see the module docstring)."""
+    (length q). form: discrete | integral | paper; constraints: qp | none; solver: the QP
+    solver for constraints=qp (see the module docstring)."""
 
     H: int = 4
     alpha: float = 1.0
@@ -122,10 +144,23 @@ class MPCConfig:
     q_weight: float = 1e-4
     Q_diag: list[float] = field(default_factory=list)
     form: str = "discrete"
+    constraints: str = "qp"
+    solver: str = "quadprog"
 
     def validate(self) -> None:
         if self.form not in FORMS:
             raise ValueError(f"form {self.form!r} not in {FORMS}")
+        if self.constraints not in CONSTRAINTS:
+            raise ValueError(f"constraints {self.constraints!r} not in {CONSTRAINTS}")
+        if self.form == "paper" and self.constraints != "none":
+            raise ValueError(
+                "form=paper is eq. 34 literally (pseudo-inverses, no limits): use it with "
+                "constraints=none, or form=integral for the paper's coefficients with limits"
+            )
+        from rodexp.qp import SOLVERS
+
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver {self.solver!r} not in {SOLVERS}")
         mpc_coefficients(self.H, self.alpha, self.rho, self.form)
         if self.q_weight <= 0 and not self.Q_diag:
             raise ValueError(f"q_weight must be > 0 (Q positive definite), got {self.q_weight}")
@@ -137,6 +172,7 @@ class MPC(Plugin):
     """The paper's MPC (eq. 32-34): command(s, s*, J) -> u (q,). See the module docstring."""
 
     Config = MPCConfig
+    accepts_constraints = True  # the loop passes the backend's StepConstraints
 
     def _coefficients(self) -> tuple[float, float]:
         if getattr(self, "coef_", None) is None:
@@ -157,7 +193,8 @@ class MPC(Plugin):
             return np.diag(np.asarray(self.cfg.Q_diag, dtype=float))
         return self.cfg.q_weight * np.eye(q)
 
-    def command(self, s: np.ndarray, s_star: np.ndarray, J: np.ndarray) -> np.ndarray:
+    def command(self, s: np.ndarray, s_star: np.ndarray, J: np.ndarray,
+                constraints: StepConstraints | None = None) -> np.ndarray:
         s, s_star, J = _check(s, s_star, J)
         e = s_star - s
         A, B = self.coef_ if getattr(self, "coef_", None) is not None else self._coefficients()
@@ -167,6 +204,36 @@ class MPC(Plugin):
             return np.linalg.pinv(M) @ (B * e)
         JT = J.T
         lhs, rhs = A * (JT @ J) + Q, B * (JT @ e)
+        if constraints is not None and self.cfg.constraints == "qp":
+            u = self._constrained(lhs, rhs, constraints)
+            if u is not None:
+                return u
+        return self._solve(lhs, rhs)
+
+    def _constrained(self, lhs: np.ndarray, rhs: np.ndarray,
+                     cons: StepConstraints) -> np.ndarray | None:
+        """The QP step within the limits, scaled to the per-step limits (see the module
+        docstring); None when the limits leave no feasible step."""
+        from rodexp.qp import solve_qp
+
+        u = solve_qp(lhs, rhs, cons, self.cfg.solver)
+        if u is None:
+            return None
+        worst = float(np.max(np.abs(u) / cons.max_step)) if u.size else 0.0
+        if worst > 1.0:
+            u = u / worst
+        if cons.violation(u) > 1e-12:
+            # within one step of a limit: the per-step box among the constraints
+            boxed = StepConstraints(
+                np.maximum(cons.lower, -cons.max_step), np.minimum(cons.upper, cons.max_step),
+                cons.A, cons.b, cons.max_step, cons.names,
+            )
+            v = solve_qp(lhs, rhs, boxed, self.cfg.solver)
+            if v is not None:
+                u = v
+        return u
+
+    def _solve(self, lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         # LAPACK dgesv directly: the LU solve behind np.linalg.solve without its per-call
         # overhead (about 10 us on a 2 x 2 / 6 x 6 system); info > 0: singular
         _, _, x, info = _lapack.dgesv(lhs, rhs)  # copies: lhs, rhs intact for the fallback

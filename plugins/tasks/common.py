@@ -63,24 +63,50 @@ def _plain_cfg(node: Any) -> Any:
 
 def random_motion_centerlines(
     backend: Any, n: int, rng: np.random.Generator, max_step_m: float, max_step_rad: float,
-    extractor: Any = None,
-) -> tuple[np.ndarray, np.ndarray]:
+    extractor: Any = None, max_bad_frames: int = 10, with_segments: bool = False,
+) -> tuple[np.ndarray, ...]:
     """Centerlines along a random motion through the workspace: random feasible targets
     (``backend.sample_r``) reached quasi-statically in steps of at most the given sizes,
     every intermediate shape recorded. With an ``extractor`` (camera observations) each
     centerline is extracted from the frame, in pixels, as the servo loop will see it.
-    Returns (C (n, N, 2), R (n, q))."""
+
+    A frame whose centerline cannot be used (``ObservationError``: the extractor lost the
+    rod) is left out and the motion goes on, as the servo loop's bad-frame policy does; more
+    than ``max_bad_frames`` in a row stop the fit with an error naming the last problem.
+    Returns (C (n, N, 2), R (n, q)), and with ``with_segments`` also (n,) segment ids: a
+    left-out frame starts a new segment (the recorded shapes on either side are not
+    consecutive)."""
     from itertools import islice
 
+    from rodexp.interfaces import ObservationError
     from rodexp.loop import centerline_of, random_target_motion
 
     obs = backend.reset()
     limits = np.where(np.asarray(backend.dof_is_angular, dtype=bool), max_step_rad, max_step_m)
-    C, R = [], []
+    C, R, seg = [], [], []
+    segment, bad_in_row = 0, 0
     motion = random_target_motion(backend, obs, rng, limits)
-    for obs in islice(motion, n):
-        C.append(centerline_of(obs, extractor, previous=C[-1] if C else None))
+    for obs in islice(motion, 50 * n):
+        try:
+            c = centerline_of(obs, extractor, previous=C[-1] if C and not bad_in_row else None)
+        except ObservationError as exc:
+            bad_in_row += 1
+            if bad_in_row > max_bad_frames:
+                raise ObservationError(
+                    f"fitting the features: {bad_in_row} bad frames in a row along the random "
+                    f"motion (last: {exc}); {len(C)} of {n} shapes recorded"
+                ) from exc
+            continue
+        if bad_in_row:
+            segment += 1
+            bad_in_row = 0
+        C.append(c)
         R.append(np.asarray(obs.r, dtype=float))
+        seg.append(segment)
+        if len(C) == n:
+            break
+    if with_segments:
+        return np.array(C), np.array(R), np.array(seg, dtype=np.int64)
     return np.array(C), np.array(R)
 
 
@@ -175,22 +201,13 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
         meta = json.loads(meta_path.read_text())
         return cls.load(cache / meta["model_file"]), {"features_source": "cache", "key": key}
     t0 = time.perf_counter()
+    library = None
     if fit.dataset:
         C, _, _, dinfo = artifacts.load_dataset_ref(fit.dataset, ctx.cache_dir, uri)
         data_meta: dict[str, Any] = {"dataset": dinfo.as_dict()}
     else:
-        backend = ctx.create("backend")
-        try:
-            C, _ = random_motion_centerlines(
-                backend,
-                fit.samples,
-                np.random.default_rng(fit.seed),
-                fit.max_linear_step_m,
-                fit.max_angular_step_rad,
-                extractor=observation_extractor(ctx),
-            )
-        finally:
-            backend.close()
+        library = _random_motion_library(ctx, fit)
+        C = library["C"]
         data_meta = {"dataset": None}
     gen_s = time.perf_counter() - t0
     features.fit(C.reshape(len(C), -1))
@@ -198,6 +215,8 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
     cache.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=cache.parent))
     model_path = Path(features.save(tmp / "model"))
+    if library is not None:  # the fitting shapes and their poses: a planner's library
+        np.savez(tmp / LIBRARY_FILE, **library)
     (tmp / "meta.json").write_text(
         json.dumps({"model_file": model_path.name, "key": key, "n": len(C),
                     "features": _plain_cfg(ctx.cfg.features), **data_meta})
@@ -205,6 +224,88 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
     _publish(tmp, cache)
     info = {"features_source": "fitted", "key": key, "gen_s": gen_s, "fit_s": fit_s}
     return features, info
+
+
+LIBRARY_FILE = "library.npz"
+
+
+def _random_motion_library(ctx: Any, fit: FitSettings) -> dict[str, np.ndarray]:
+    """The random-motion shapes of ``fit`` on this run's backend (extracted from frames with
+    a camera) with their poses: ``{"C": (n, N, 2), "R": (n, q), "segment": (n,),
+    "r_start": (q,)}``."""
+    backend = ctx.create("backend")
+    try:
+        C, R, seg = random_motion_centerlines(
+            backend, fit.samples, np.random.default_rng(fit.seed), fit.max_linear_step_m,
+            fit.max_angular_step_rad, extractor=observation_extractor(ctx), with_segments=True,
+        )
+        r_start = np.asarray(backend.reset().r, dtype=float)
+    finally:
+        backend.close()
+    return {"C": C, "R": R, "segment": seg, "r_start": r_start}
+
+
+def shape_library(ctx: Any, fit: FitSettings, features: Any, dof_scale: np.ndarray) -> Any:
+    """The planner's library (:class:`~rodexp.interfaces.ShapeLibrary`): the shapes the
+    features were fitted on, each with the gripper pose that produced it, and their features.
+
+    * random-motion fits: the fitting shapes, stored beside the model in the features cache
+      entry (recorded again, from the same seed, for an entry made before libraries were);
+    * ``fit.dataset``: the dataset's shapes and poses (one continuous recording);
+    * ``fit.model`` (a trained model whose fitting data this run does not have): the
+      random-motion shapes of ``fit.samples`` / ``fit.seed`` on this run's backend, cached
+      under ``<cache_dir>/library/<key>``.
+
+    dof_scale: (q,) the run's per-step limits (pose distances are measured in steps).
+    """
+    from rodexp import tracking
+    from rodexp.interfaces import ShapeLibrary
+    from rodexp.plugins.tasks import artifacts
+
+    uri = tracking.tracking_uri(Path(ctx.output_root))
+    if fit.dataset:
+        C, R, _, _ = artifacts.load_dataset_ref(fit.dataset, ctx.cache_dir, uri)
+        backend = ctx.create("backend")
+        try:
+            r_start = np.asarray(backend.reset().r, dtype=float)
+        finally:
+            backend.close()
+        data = {"C": np.asarray(C, float), "R": np.asarray(R, float),
+                "segment": np.zeros(len(C), dtype=np.int64), "r_start": r_start}
+    else:
+        if fit.model:
+            key = _library_key(ctx.cfg, fit)
+            path = Path(ctx.cache_dir) / "library" / key / LIBRARY_FILE
+        else:
+            key = _cache_key(ctx.cfg, fit, None)
+            path = Path(ctx.cache_dir) / "features" / key / LIBRARY_FILE
+        if path.is_file():
+            with np.load(path) as z:
+                data = {k: z[k] for k in ("C", "R", "segment", "r_start")}
+        else:
+            data = _random_motion_library(ctx, fit)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
+            np.savez(tmp, **data)
+            os.replace(tmp, path)
+    C = np.asarray(data["C"], dtype=float)
+    S = np.asarray(features.encode(C.reshape(len(C), -1)), dtype=float)
+    return ShapeLibrary(C=C, R=np.asarray(data["R"], float), S=S,
+                        segment=np.asarray(data["segment"]), r_start=data["r_start"],
+                        dof_scale=np.asarray(dof_scale, dtype=float))
+
+
+def _library_key(cfg: Any, fit: FitSettings) -> str:
+    payload = {
+        "version": 1,
+        "backend": _plain_cfg(cfg.backend),
+        "centerline": _camera_extractor_cfg(cfg),
+        "fit_samples": fit.samples,
+        "fit_seed": fit.seed,
+        "max_linear_step_m": fit.max_linear_step_m,
+        "max_angular_step_rad": fit.max_angular_step_rad,
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def _publish(tmp: Path, dest: Path) -> None:

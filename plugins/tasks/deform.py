@@ -29,14 +29,20 @@ centerlines, T3 is in pixels and convergence is ``tol_px`` RMS per point.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from rodexp import loop, metrics
+from rodexp import diagnosis, loop, metrics
 from rodexp.interfaces import Plugin
-from rodexp.plugins.tasks.common import FitSettings, fitted_features, observation_extractor
+from rodexp.plugins.tasks.common import (
+    FitSettings,
+    fitted_features,
+    observation_extractor,
+    shape_library,
+)
 
 
 @dataclass
@@ -56,7 +62,10 @@ class DeformConfig:
     divergence_ratio: float = 20.0
     divergence_patience: int = 3
     max_estimator_resets: int = 5
+    explore_after_plan: bool = True
     fit: FitSettings = field(default_factory=FitSettings)
+    diagnosis: diagnosis.DiagnosisConfig = field(default_factory=diagnosis.DiagnosisConfig)
+    difficulty_edges: list[float] = field(default_factory=lambda: [0.1, 0.2, 0.4])
     plots: bool = True
 
     def validate(self) -> None:
@@ -68,6 +77,9 @@ class DeformConfig:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
         self.servo_config(1.0).validate()
         self.jacobian_init.validate()
+        e = list(self.difficulty_edges)
+        if not e or any(b <= a for a, b in zip(e[:-1], e[1:], strict=True)) or e[0] <= 0:
+            raise ValueError(f"difficulty_edges must be increasing values > 0, got {e}")
 
     def servo_config(self, rod_length_m: float, camera: bool = False) -> loop.ServoConfig:
         return loop.ServoConfig(
@@ -82,31 +94,60 @@ class DeformConfig:
             divergence_ratio=self.divergence_ratio,
             divergence_patience=self.divergence_patience,
             max_estimator_resets=self.max_estimator_resets,
+            explore_after_plan=self.explore_after_plan,
         )
 
 
+@dataclass
+class Target:
+    """One target: c* (what the controller gets), and for diagnosis only the pose r* that
+    made it, the length of the straight path from the start to r* in maximal steps, whether
+    that path snapped through (None where the backend cannot tell) and the initial RMS error
+    / rod length."""
+
+    c_star: np.ndarray
+    r_star: np.ndarray
+    path_steps: float
+    path_snapped: bool | None
+    initial_error_rel: float
+
+
 def make_target(backend: Any, rng: np.random.Generator, obs0: Any, min_change: float,
-                attempts: int = 50, extractor: Any = None) -> tuple[np.ndarray, np.ndarray]:
+                attempts: int = 50, extractor: Any = None,
+                max_step: np.ndarray | None = None) -> Target:
     """Move to a random reachable pose whose shape differs from the start by at least
     ``min_change`` (RMS per point, in the backend's metres where it knows the centerline),
     record c* (extracted from the frame when an ``extractor`` is given), move back.
-    Returns (c*, r*)."""
+    ``max_step`` (q,): the step limits the path length is measured in (default 1 per DOF)."""
     c0 = np.asarray(obs0.centerline if obs0.centerline is not None
                     else loop.centerline_of(obs0, extractor), dtype=float)
+    c0_loop = loop.centerline_of(obs0, extractor) if extractor is not None else c0
     r0 = np.asarray(obs0.r, dtype=float)
+    scale = np.ones_like(r0) if max_step is None else np.asarray(max_step, dtype=float)
+    L = float(backend.rod_length_m)
     for _ in range(attempts):
         r_star = np.asarray(backend.sample_r(rng), dtype=float)
         obs = backend.move_to(r_star)
         c_ref = np.asarray(obs.centerline if obs.centerline is not None
                            else loop.centerline_of(obs, extractor), dtype=float)
         c_star = loop.centerline_of(obs, extractor) if extractor is not None else c_ref
+        snapped = obs.info.get("snapped")
+        r_reached = np.asarray(obs.r, dtype=float)
         backend.move_to(r0)
         if c_ref.shape == c0.shape and metrics.rms_point_error(c_ref, c0) >= min_change:
-            return c_star, r_star
+            init = metrics.rms_point_error(c0_loop, c_star)
+            unit = 1.0 if extractor is None else _px_per_rod(c0_loop, L)
+            return Target(c_star, r_reached, float(np.max(np.abs(r_reached - r0) / scale)),
+                          None if snapped is None else bool(snapped), init / unit / L)
     raise RuntimeError(
         f"no target differing from the start by >= {min_change:.4g} RMS per point in "
         f"{attempts} attempts: lower target_min_change_rel or widen the workspace"
     )
+
+
+def _px_per_rod(c_px: np.ndarray, L: float) -> float:
+    """Pixels per metre along the rod: its length in pixels over L (for errors / L)."""
+    return float(np.sum(np.linalg.norm(np.diff(c_px, axis=0), axis=1))) / L
 
 
 class DeformTask(Plugin):
@@ -124,61 +165,87 @@ class DeformTask(Plugin):
         backend = ctx.create("backend")
         estimator = ctx.create("estimator")
         controller = ctx.create("controller")
+        planner = ctx.create("planner") if ctx.cfg.get("planner") is not None else None
+        if planner is not None and ctx.cfg.planner.name == "none":
+            planner = None  # the paper's local servo: J_0 at the start, as before
         extractor = observation_extractor(ctx)
         ctx.set_tag("rodexp.observation", "image" if extractor is not None else "centerline")
         unit = "px" if extractor is not None else "m"  # centerline units: T3, final_rms_*
         if hasattr(backend, "set_record_dir"):  # real or simulated cell: keep the frames
             backend.set_record_dir(ctx.run_dir / "recording")
-        results = []
+        results: list[loop.ServoResult] = []
+        rows: list[dict[str, Any]] = []
         try:
             obs0 = backend.reset(seed=ctx.seed)
             L = float(backend.rod_length_m)
             servo_cfg = tc.servo_config(L, camera=extractor is not None)
+            is_ang = np.asarray(getattr(backend, "dof_is_angular", np.zeros(backend.q, bool)))
+            max_step = np.where(is_ang, tc.max_angular_step_rad, tc.max_linear_step_m)
             p = loop.encode(features, loop.centerline_of(obs0, extractor)).size
+            if planner is not None:
+                t_lib = time.perf_counter()
+                planner.fit(shape_library(ctx, tc.fit, features, max_step))
+                ctx.log_metric("planner_fit_s", time.perf_counter() - t_lib)
             # the target set first: it depends on target_seed and the backend config only,
             # so every job of a sweep servoes to identical targets
-            targets = []
+            targets: list[Target] = []
             for i in range(tc.n_targets):
                 obs = backend.reset(seed=ctx.seed)
                 rng = np.random.default_rng([tc.target_seed, i])
                 targets.append(make_target(backend, rng, obs, tc.target_min_change_rel * L,
-                                           extractor=extractor)[0])
-            ctx.log_dict({"c_star": [c.tolist() for c in targets]}, "targets.json")
-            for i, c_star in enumerate(targets):
+                                           extractor=extractor, max_step=max_step))
+            ctx.log_dict({"c_star": [t.c_star.tolist() for t in targets]}, "targets.json")
+            for i, target in enumerate(targets):
                 obs = backend.reset(seed=ctx.seed)
-                J0, obs = loop.initial_jacobian(backend, features, tc.jacobian_init, p, obs,
-                                                extractor=extractor)
+                if planner is None:
+                    J0, obs = loop.initial_jacobian(backend, features, tc.jacobian_init, p, obs,
+                                                    extractor=extractor)
+                else:
+                    J0 = None  # estimated where the planned path ends (counted steps)
 
                 def on_step(k, row, _i=i):
                     if _i == 0:
                         ctx.log_metrics(row, step=k)
 
-                res = loop.servo(backend, features, estimator, controller, c_star, servo_cfg,
-                                 obs, J0, extractor=extractor, on_step=on_step)
+                res = loop.servo(backend, features, estimator, controller, target.c_star,
+                                 servo_cfg, obs, J0, extractor=extractor, on_step=on_step,
+                                 planner=planner)
                 results.append(res)
+                # diagnosis only: the true target pose never reaches the controller
+                pose_err = float(np.max(np.abs(res.r_final - target.r_star) / max_step))
+                reason = diagnosis.failure_reason(res, pose_err, tc.diagnosis)
+                rows.append(self._target_row(i, target, res, reason, pose_err, L, unit,
+                                             tc.difficulty_edges))
                 ctx.log_metrics(
                     {"target_steps": res.steps, "target_final_T3": res.final_T3,
                      "target_converged": float(res.converged),
-                     f"target_final_rms_{unit}": res.final_rms},
+                     f"target_final_rms_{unit}": res.final_rms,
+                     "target_initial_error_rel": target.initial_error_rel,
+                     "target_reason": float(diagnosis.REASONS.index(reason))},
                     step=i,
                 )
                 if res.reason not in ("converged", "max_steps"):
                     ctx.log_text(f"target {i}: {res.reason}: {res.message}\n",
                                  f"failures/target_{i}.txt")
                 if i == 0 and tc.plots:
-                    self._plots(ctx, res, c_star, unit)
+                    self._plots(ctx, res, target.c_star, unit)
+                    history = {k: [None if v != v else v for v in vals]  # NaN -> null
+                               for k, vals in res.history.items()}
                     ctx.log_dict(
-                        {"c_star": c_star.tolist(), "history": res.history,
+                        {"c_star": target.c_star.tolist(), "history": history,
                          "J_final": res.J.tolist()},
                         "trajectory.json",
                     )
         finally:
             backend.close()
+        if rows:
+            ctx.log_dict({"edges": list(tc.difficulty_edges), "targets": rows},
+                         "diagnosis/targets.json")
+            ctx.log_text(self._targets_table(rows), "diagnosis/targets.md")
         conv = np.array([r.converged for r in results])
         steps_conv = [r.steps for r in results if r.converged]
         step_ms = np.concatenate([r.history["step_ms"] for r in results if r.history["step_ms"]]
                                  or [np.array([np.nan])])
-        reasons = [r.reason for r in results]
         return {
             "steps": float(np.median([r.steps for r in results])),
             "steps_median_converged": float(np.median(steps_conv)) if steps_conv else np.nan,
@@ -192,12 +259,60 @@ class DeformTask(Plugin):
                 [r.history["extract_ms"] for r in results if r.history["extract_ms"]]
                 or [np.array([np.nan])]))),
             "n_targets": float(len(results)),
-            "n_infeasible": float(reasons.count("infeasible")),
-            "n_solver_error": float(reasons.count("solver_error")),
             "n_clamped_steps": float(sum(r.n_clamped for r in results)),
             "n_bad_frames": float(sum(r.n_bad_frames for r in results)),
             "n_estimator_resets": float(sum(r.n_estimator_resets for r in results)),
+            "n_limit_steps": float(sum(r.n_limit_steps for r in results)),
+            "steps_plan": float(np.median([r.steps_plan for r in results])),
+            "steps_explore": float(np.median([r.steps_explore for r in results])),
+            **self._diagnosis_summary(rows, tc.difficulty_edges),
         }
+
+    @staticmethod
+    def _target_row(i: int, t: Target, res: loop.ServoResult, reason: str, pose_err: float,
+                    L: float, unit: str, edges: list[float]) -> dict[str, Any]:
+        return {
+            "target": i,
+            "reason": reason,
+            "converged": bool(res.converged),
+            "steps": int(res.steps),
+            "steps_plan": int(res.steps_plan),
+            "steps_explore": int(res.steps_explore),
+            "initial_error_rel": round(t.initial_error_rel, 6),
+            "difficulty": diagnosis.difficulty_bin(t.initial_error_rel, edges),
+            "path_steps": round(t.path_steps, 3),
+            "path_snapped": t.path_snapped,
+            f"final_rms_{unit}": float(res.final_rms),
+            "final_pose_error_steps": round(pose_err, 3),
+            "n_clamped": int(res.n_clamped),
+            "n_limit_steps": int(res.n_limit_steps),
+            "n_estimator_resets": int(res.n_estimator_resets),
+            "n_bad_frames": int(res.n_bad_frames),
+        }
+
+    @staticmethod
+    def _diagnosis_summary(rows: list[dict[str, Any]], edges: list[float]) -> dict[str, float]:
+        """Counts per reason (``n_<reason>``), success per difficulty bin
+        (``success_rate_bin<k>``, ``n_targets_bin<k>``; bins of ``difficulty_edges``)."""
+        out = {f"n_{r}": float(sum(row["reason"] == r for row in rows))
+               for r in diagnosis.REASONS}
+        for k, label in enumerate(diagnosis.difficulty_labels(edges)):
+            sel = [row["converged"] for row in rows if row["difficulty"] == label]
+            out[f"n_targets_bin{k}"] = float(len(sel))
+            out[f"success_rate_bin{k}"] = float(np.mean(sel)) if sel else float("nan")
+        snapped = [row["converged"] for row in rows if row["path_snapped"]]
+        out["n_targets_snapped_path"] = float(len(snapped))
+        out["success_rate_snapped_path"] = float(np.mean(snapped)) if snapped else float("nan")
+        return out
+
+    @staticmethod
+    def _targets_table(rows: list[dict[str, Any]]) -> str:
+        keys = list(rows[0])
+        lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+        for row in rows:
+            lines.append("| " + " | ".join(
+                f"{v:.4g}" if isinstance(v, float) else str(v) for v in row.values()) + " |")
+        return "\n".join(lines) + "\n"
 
     @staticmethod
     def sweep_summary(runs: list) -> str:

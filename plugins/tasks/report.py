@@ -54,7 +54,7 @@ PAPER_TABLE4_S = {"thinning": 1.68, "kmeans": 0.98, "som": 0.38}  # s per frame,
 PAPER_TABLE4_NAME = {"thinning": "OpenCV/thinning", "kmeans": "CL (k-means)", "som": "SOM"}
 PAPER_ORDER = ["r1", "sr1", "dfp", "bfgs"]
 CONFIG_KEYS = ["estimator.name", "controller.name", "features.name", "features.p",
-               "backend.layout"]
+               "backend.layout", "planner.name", "controller.constraints"]
 SECTION_EXPERIMENTS = ["deform", "validate_jacobian", "train_features", "bench_centerline"]
 
 
@@ -295,6 +295,8 @@ class ReportTask(Plugin):
                 md.append("")
         sections = [
             ("deform", "Table 2: steps and time to converge per estimator", self._table2),
+            ("deform", "Servo diagnosis: why targets fail, success by difficulty",
+             self._diagnosis),
             ("bench_centerline", "Table 4: centerline extraction per frame", self._table4),
             ("train_features", "Fig. 1: reconstruction error, DAE against PCA", self._fig1),
             ("deform", "Fig. 6: T3 per step per estimator", self._fig6),
@@ -371,6 +373,62 @@ class ReportTask(Plugin):
             fig.tight_layout()
             text += ["", self._figure(fig, "table2_steps.png")]
         return "\n".join(text)
+
+    # -- servo diagnosis -------------------------------------------------------------------
+    def _diagnosis(self, runs: list[Any], tc: ReportConfig) -> str:
+        """Per configuration: targets by reason (``n_<reason>``) and success per difficulty
+        bin (initial RMS error / rod length, ``success_rate_bin<k>``), summed over runs."""
+        import ast
+
+        from rodexp.diagnosis import REASONS, difficulty_labels
+
+        runs = [r for r in runs if "n_converged" in r.data.metrics]
+        if not runs:
+            return "_No deform run with a diagnosis (runs made before it existed)._"
+        keys = ["estimator.name"] + _varying(runs, CONFIG_KEYS[1:])
+        edges_text = {r.data.params.get("task.difficulty_edges", "[0.1, 0.2, 0.4]") for r in runs}
+        try:
+            edges = [float(x) for x in ast.literal_eval(sorted(edges_text)[0])]
+        except (ValueError, SyntaxError):
+            edges = [0.1, 0.2, 0.4]
+        labels = difficulty_labels(edges)
+        head_a = [k.split(".")[0] if k == "estimator.name" else k for k in keys]
+        header = [*head_a, "targets", "success", *REASONS[1:]]
+        header_b = [*head_a, *[f"{lab} (n)" for lab in labels], "snapped path (n)"]
+        rows, rows_b = [], []
+        for key, group in sorted(_group(runs, keys).items(),
+                                 key=lambda kv: _estimator_order(kv[0])):
+            m = [r.data.metrics for r in group]
+            n = sum(_num(x.get("n_targets")) for x in m)
+            counts = [sum(_num(x.get(f"n_{reason}", 0.0)) for x in m) for reason in REASONS]
+            rows.append([*key, n, counts[0] / n if n else float("nan"), *counts[1:]])
+            cells = []
+            for k in range(len(labels)):
+                nk = sum(_num(x.get(f"n_targets_bin{k}", 0.0)) for x in m)
+                ok = sum(_num(x.get(f"success_rate_bin{k}", 0.0)) * _num(
+                    x.get(f"n_targets_bin{k}", 0.0)) for x in m
+                    if _num(x.get(f"n_targets_bin{k}", 0.0)) > 0)
+                cells.append(f"{ok / nk:.2f} ({nk:.0f})" if nk else "-")
+            ns = sum(_num(x.get("n_targets_snapped_path", 0.0)) for x in m)
+            oks = sum(_num(x.get("success_rate_snapped_path", 0.0)) * _num(
+                x.get("n_targets_snapped_path", 0.0)) for x in m
+                if _num(x.get("n_targets_snapped_path", 0.0)) > 0)
+            cells.append(f"{oks / ns:.2f} ({ns:.0f})" if ns else "-")
+            rows_b.append([*key, *cells])
+        self.files.append(_write_csv(self.out / "failures.csv", header, rows))
+        self.files.append(_write_csv(self.out / "success_by_difficulty.csv", header_b, rows_b))
+        specs = ["s"] * len(keys) + [".0f", ".2f"] + [".0f"] * (len(REASONS) - 1)
+        return "\n".join([
+            "Targets by the reason they ended (`rodexp.diagnosis`): stalled = the command went "
+            "to zero above tolerance with no limit active (a local minimum); limit_bound = a "
+            "workspace, angle or stretch limit bound the command at the end; branch = the "
+            "grippers ended at the pose that made the target (within one step) but the shape "
+            "differs (another equilibrium branch; simulation only).", "",
+            _md_table(header, rows, specs), "",
+            "Success by difficulty: the targets' initial RMS error / rod length, and targets "
+            "whose straight path from the start snapped through; success rate (targets).", "",
+            _md_table(header_b, rows_b, ["s"] * len(header_b)),
+        ])
 
     # -- Table 4 ---------------------------------------------------------------------------
     def _table4(self, runs: list[Any], tc: ReportConfig) -> str:

@@ -62,7 +62,8 @@ def test_paper_form_equals_integral_form_for_full_column_rank_J():
     e = rng.normal(size=4)
     kw = dict(H=5, alpha=0.9, rho=1.0, q_weight=1e-3)
     u_int = registry.create("controller", "mpc", form="integral", **kw).command(0 * e, e, J)
-    u_pap = registry.create("controller", "mpc", form="paper", **kw).command(0 * e, e, J)
+    u_pap = registry.create("controller", "mpc", form="paper", constraints="none",
+                            **kw).command(0 * e, e, J)
     np.testing.assert_allclose(u_pap, u_int, rtol=1e-8, atol=1e-12)
 
 
@@ -85,3 +86,61 @@ def test_pinv_servo_is_damped_least_squares():
     e = rng.normal(size=4)
     u = registry.create("controller", "pinv", gain=0.5, damping=0.0).command(0 * e, e, J)
     np.testing.assert_allclose(u, 0.5 * np.linalg.pinv(J) @ e, rtol=1e-10)
+
+
+# -- limits inside the controller (constraints=qp) ------------------------------------------
+
+def _cons(q, lower, upper, A=None, b=None, max_step=1.0):
+    from rodexp.interfaces import StepConstraints
+
+    A = np.zeros((0, q)) if A is None else np.atleast_2d(A)
+    b = np.zeros(0) if b is None else np.atleast_1d(b)
+    return StepConstraints(np.full(q, lower) if np.isscalar(lower) else np.asarray(lower),
+                           np.full(q, upper) if np.isscalar(upper) else np.asarray(upper),
+                           A, b, np.full(q, max_step))
+
+
+@pytest.mark.parametrize("p,q", [(4, 2), (6, 6), (4, 6)])
+def test_qp_equals_the_closed_form_when_no_limit_binds(p, q):
+    rng = np.random.default_rng(p * q)
+    J, e = rng.normal(size=(p, q)), 1e-3 * rng.normal(size=p)
+    qp = registry.create("controller", "mpc")
+    free = registry.create("controller", "mpc", constraints="none")
+    u_free = free.command(np.zeros(p), e, J)
+    u = qp.command(np.zeros(p), e, J, constraints=_cons(q, -1.0, 1.0, max_step=10.0))
+    np.testing.assert_allclose(u, u_free, rtol=1e-9, atol=1e-13)
+
+
+@pytest.mark.parametrize("p,q", [(4, 2), (6, 6)])
+def test_qp_keeps_every_limit_and_matches_another_solver(p, q):
+    rng = np.random.default_rng(10 + p * q)
+    ctrl = registry.create("controller", "mpc")
+    ref = registry.create("controller", "mpc", solver="clarabel")
+    for _ in range(20):
+        J, e = rng.normal(size=(p, q)), rng.normal(size=p)
+        lower, upper = -rng.uniform(0, 0.02, q), rng.uniform(0, 0.02, q)
+        A, b = rng.normal(size=(2, q)), rng.uniform(0.0, 0.01, 2)
+        cons = _cons(q, lower, upper, A, b, max_step=1.0)  # no per-step limit binds
+        u = ctrl.command(np.zeros(p), e, J, constraints=cons)
+        assert cons.violation(u) < 1e-12
+        np.testing.assert_allclose(u, ref.command(np.zeros(p), e, J, constraints=cons),
+                                   atol=1e-6)
+
+
+def test_qp_step_is_scaled_to_the_step_limits_with_its_direction():
+    J, e = np.eye(2), np.array([1.0, 0.3])
+    ctrl = registry.create("controller", "mpc")
+    big = ctrl.command(np.zeros(2), e, J, constraints=_cons(2, -10.0, [10.0, 0.05],
+                                                            max_step=100.0))
+    u = ctrl.command(np.zeros(2), e, J, constraints=_cons(2, -10.0, [10.0, 0.05],
+                                                          max_step=0.01))
+    assert np.max(np.abs(u)) == pytest.approx(0.01)
+    np.testing.assert_allclose(u / np.linalg.norm(u), big / np.linalg.norm(big), atol=1e-9)
+
+
+def test_paper_form_refuses_constraints():
+    from rodexp.registry import PluginConfigError
+
+    with pytest.raises((ValueError, PluginConfigError), match="constraints=none"):
+        registry.create("controller", "mpc", form="paper")
+    registry.create("controller", "mpc", form="paper", constraints="none")

@@ -236,3 +236,36 @@ def test_equilibrium_works_before_reset_and_warm_starts():
     c2 = b.equilibrium(((0.0, 0.0, 0.0), (0.401, 0.4, 0.0)))  # warm-started from c1
     assert np.max(np.abs(c2 - c1)) < 0.01
     assert b.rod_ is not None and b.n_solves_ == 2
+
+
+@pytest.mark.parametrize("layout", ["paper_sim", "dual_arm"])
+def test_step_constraints_are_an_inner_approximation(layout):
+    """Every step within the step limits that satisfies the linearised limits is feasible
+    for the simulator (with on_infeasible=raise, it is carried out), at poses near the end
+    distance limit."""
+    from rodexp.plugins.backends.sim import SimBackend
+
+    b = SimBackend(layout=layout)
+    b.reset()
+    max_step = np.where(b.dof_is_angular, 0.1, 0.01)
+    rng = np.random.default_rng(3)
+    # walk towards the distance limit: stretch the rod along its chord
+    L = b.rod_length_m
+    n_ok = 0
+    for _ in range(400):
+        cons = b.step_constraints(max_step)
+        u = rng.uniform(-max_step, max_step)
+        if rng.random() < 0.7:  # mostly steps that stretch
+            ends = b.ends_from_r(b.r)
+            d = ends[1, :2] - ends[0, :2]
+            grow = b._distance_map.T @ (d / np.linalg.norm(d))
+            u = np.clip(u + 0.01 * grow, -max_step, max_step)
+        if cons.violation(u) > 0:
+            continue
+        b.apply(u)  # raises InfeasibleCommandError if the approximation were not inside
+        n_ok += 1
+        dist = b.end_distance_m(b.ends_from_r(b.r))
+        assert dist <= b.cfg.max_end_distance_ratio * L + 1e-12
+    assert n_ok > 50
+    cons = b.step_constraints(max_step)
+    assert cons.b[0] < 0.02  # the walk did reach the limit

@@ -33,7 +33,13 @@ from typing import Any
 
 import numpy as np
 
-from rodexp.interfaces import InfeasibleCommandError, Observation, Plugin, SolverError
+from rodexp.interfaces import (
+    InfeasibleCommandError,
+    Observation,
+    Plugin,
+    SolverError,
+    StepConstraints,
+)
 
 from .camera import Camera, CameraConfig
 from .rod import RodModel, RodSolution, stiffness_profile
@@ -214,6 +220,12 @@ class SimBackend(Plugin):
             theta_start + self.theta_range_rad,
             np.where(self._cols == 0, self.workspace_m[1], self.workspace_m[3]),
         )
+        # delta = M u: how a motion u of the grasped DOFs changes p1 - p0 (step_constraints)
+        self._distance_map = np.zeros((2, self.q))
+        for k, (end, comp) in enumerate(self._index):
+            if comp < 2:
+                self._distance_map[comp, k] = 1.0 if end == 1 else -1.0
+        self._distance_moves = bool(self._distance_map.any())
         self.rod_: RodModel | None = None
         self.ends_: np.ndarray | None = None
         self.sol_: RodSolution | None = None
@@ -484,6 +496,28 @@ class SimBackend(Plugin):
         sol = self._solve(e, best)
         self._eq_cache = (e.copy(), sol)
         return sol.points.copy()
+
+    def step_constraints(self, max_step) -> StepConstraints:
+        """The limits on the next increment u at the current pose (see
+        :class:`~rodexp.interfaces.StepConstraints`): the workspace box and the angle range
+        as bounds, and the end distance ``|p1 - p0| <= max_end_distance_ratio * L`` as one
+        row ``n^T delta <= sqrt(D^2 - t^2) - |d|``, where d = p1 - p0, n = d / |d|, delta the
+        change of d that u makes, and t the largest change of d that ``max_step`` (q,)
+        allows: an inner approximation of the disk, exact up to t^2 / (2 D)."""
+        self._require_reset()
+        r = self.ends_[self._rows, self._cols]
+        max_step = np.asarray(max_step, dtype=float)
+        lower, upper = self.r_low - r, self.r_high - r
+        M = self._distance_map
+        d = self.ends_[1, :2] - self.ends_[0, :2]
+        dist = math.hypot(d[0], d[1])
+        if not self._distance_moves or dist == 0.0:
+            return StepConstraints(lower, upper, np.zeros((0, self.q)), np.zeros(0), max_step)
+        D = self.cfg.max_end_distance_ratio * self.rod_length_m
+        t = np.abs(M) @ max_step
+        b = math.sqrt(max(D * D - float(t @ t), 0.0)) - dist
+        return StepConstraints(lower, upper, ((d / dist) @ M)[None, :], np.array([b]),
+                               max_step, ("end_distance",))
 
     def sample_r(self, rng: np.random.Generator) -> np.ndarray:
         """Uniformly random feasible grasped DOFs inside the workspace bounds, with the ends

@@ -1,0 +1,1 @@
+"""Planners: the global layer above the local servo (see ``base.py``)."""
