@@ -71,6 +71,9 @@ class ServoConfig:
       update uses the pair (sum of u, s_new - s_last_good).
     explore_after_plan: with a planner, estimate J_0 again by exploratory moves where the
       planned path ends (J_0 from the start pose describes the start, not the arrival).
+    revert_bad_plan / plan_accept_ratio: when the planned path ends with T3 above
+      ``plan_accept_ratio`` x its value at the start (a plan worth its steps cuts the error
+      by far more), go back to the start and servo locally from there.
     divergence_ratio / divergence_patience: the estimator is declared diverging when its
       a-priori prediction error exceeds ``divergence_ratio`` x ||y|| (plus 1e-12) for
       ``divergence_patience`` steps in a row, or J is not finite; it is then reset to J_0
@@ -89,6 +92,8 @@ class ServoConfig:
     divergence_patience: int = 3
     max_estimator_resets: int = 5
     explore_after_plan: bool = True
+    revert_bad_plan: bool = True
+    plan_accept_ratio: float = 0.5
 
     def validate(self) -> None:
         allowed = ("hold", "skip", "abort")
@@ -118,6 +123,7 @@ class ServoResult:
     steps_plan: int = 0  # steps spent following the planner's waypoints (part of ``steps``)
     steps_explore: int = 0  # exploratory steps for J_0 after the plan (part of ``steps``)
     r_final: np.ndarray | None = None  # the pose at the end
+    plan_reverted: bool = False  # the plan led no closer to c*: back to the start, servoed
 
 
 def saturate(
@@ -323,6 +329,7 @@ class _Run:
         self.holding = False
         self.u_since = np.zeros(q)  # motion since the last good frame
         self.steps_in: dict[str, int] = {}
+        self.plan_reverted = False
 
     def constraints(self):
         return self.backend.step_constraints(self.max_step) if self.constrained else None
@@ -449,6 +456,7 @@ class _Run:
             steps_plan=self.steps_in.get("plan", 0),
             steps_explore=self.steps_in.get("explore", 0),
             r_final=self.r.copy(),
+            plan_reverted=self.plan_reverted,
         )
 
 
@@ -575,8 +583,13 @@ def servo(
     if planner is not None:
         waypoints = np.asarray(planner.plan(run.s_star, c_star, run.r, run.s, run.c), float)
         if waypoints.size:
-            k0 = run.k
+            k0, T3_0, r_0 = run.k, run.T3, run.r.copy()
             going = _follow(run, waypoints, cfg.max_steps)
+            if going and cfg.revert_bad_plan and run.T3 > cfg.plan_accept_ratio * T3_0:
+                # the plan led no closer to the target shape than where it started (a poor
+                # estimate): back to the start, and the local servo from there
+                run.plan_reverted = True
+                going = _follow(run, r_0[None, :], cfg.max_steps)
             run.steps_in["plan"] = run.k - k0
         if going and (J0 is None or (waypoints.size and cfg.explore_after_plan)):
             if cfg.jacobian_init.method == "explore":

@@ -36,15 +36,24 @@ def solve_qp(P: np.ndarray, c: np.ndarray, cons: StepConstraints,
     fails); the caller decides what to do then."""
     G, h = _stack(cons)
     P = np.asarray(P, dtype=float)
+    P = 0.5 * (P + P.T)
     c = np.asarray(c, dtype=float)
     if solver == "quadprog":
         import quadprog
 
-        try:
-            # quadprog: min 1/2 x^T G x - a^T x  s.t.  C^T x >= b
-            return np.asarray(quadprog.solve_qp(P, c, -G.T, -h, 0)[0])
-        except ValueError:  # "constraints are inconsistent, no solution"
-            return None
+        # quadprog: min 1/2 x^T G x - a^T x  s.t.  C^T x >= b. Its Cholesky factorisation
+        # can fail on a P that is positive definite but badly scaled (a Jacobian in pixels
+        # next to a small Q): scale the problem to a unit diagonal, then add a small ridge.
+        d = np.sqrt(np.maximum(np.diag(P), 1e-300))
+        Ps = P / np.outer(d, d)
+        for ridge in (0.0, 1e-12, 1e-9, 1e-6):
+            try:
+                xs = quadprog.solve_qp(Ps + ridge * np.eye(len(d)), c / d, -(G / d).T, -h, 0)[0]
+                return np.asarray(xs) / d
+            except ValueError as exc:  # not positive definite, or no feasible point
+                if "positive definite" not in str(exc):
+                    return None
+        return None
     import qpsolvers
 
     if solver not in qpsolvers.available_solvers:

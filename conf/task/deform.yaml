@@ -22,6 +22,8 @@ divergence_ratio: 20.0        # estimator diverging when T2 > ratio * |y| ...
 divergence_patience: 3        # ... this many steps in a row: it is reset to J0
 max_estimator_resets: 5
 explore_after_plan: true      # with a planner: estimate J0 again where the planned path ends
+revert_bad_plan: true         # a plan that ends with T3 > ratio x T3 at the start: back, servo
+plan_accept_ratio: 0.5
 fit:                          # how the features are fitted (cached under outputs/cache)
   samples: 3000               # centerlines from random gripper motions
   seed: 12345

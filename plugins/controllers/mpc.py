@@ -37,7 +37,7 @@ Limits (``constraints``):
   scaled step stays feasible (the feasible set is convex and contains u = 0); only when the
   current pose is already within one step of a limit and the scaled step would cross it is
   the QP solved again with the per-step box among its constraints. When the limits leave no
-  feasible step, the unconstrained step is returned and the backend clips it.
+  feasible step (or the solver fails), the unconstrained step is projected onto them.
 - ``none``: the paper's unconstrained closed form below; the loop saturates and the backend
   clips (or refuses) what leaves its feasible set. This is the paper's variant, kept for
   side-by-side tables (``controller.constraints=none``).
@@ -205,20 +205,21 @@ class MPC(Plugin):
         JT = J.T
         lhs, rhs = A * (JT @ J) + Q, B * (JT @ e)
         if constraints is not None and self.cfg.constraints == "qp":
-            u = self._constrained(lhs, rhs, constraints)
-            if u is not None:
-                return u
+            return self._constrained(lhs, rhs, constraints)
         return self._solve(lhs, rhs)
 
     def _constrained(self, lhs: np.ndarray, rhs: np.ndarray,
-                     cons: StepConstraints) -> np.ndarray | None:
+                     cons: StepConstraints) -> np.ndarray:
         """The QP step within the limits, scaled to the per-step limits (see the module
-        docstring); None when the limits leave no feasible step."""
+        docstring)."""
         from rodexp.qp import solve_qp
 
         u = solve_qp(lhs, rhs, cons, self.cfg.solver)
-        if u is None:
-            return None
+        if u is None:  # no feasible step in the limits' approximation, or a failed solve:
+            # the unconstrained step, projected onto the limits (the nearest feasible one)
+            from rodexp.loop import project
+
+            u = project(self._solve(lhs, rhs), cons)
         worst = float(np.max(np.abs(u) / cons.max_step)) if u.size else 0.0
         if worst > 1.0:
             u = u / worst

@@ -121,13 +121,22 @@ class InverseConfig:
     """input: what the inverse model reads, ``centerline`` (default; linear in it, see
     ``inverse.py``) or ``features``; alphas: ridge penalties tried (chosen on a held-out
     ``holdout`` fraction of the library, ``seed``); knn: add the mean residual of this many
-    nearest library shapes (0: off)."""
+    nearest library shapes (0: off).
+
+    The estimate is checked against the data: the ``check_neighbours`` library poses
+    nearest to it should hold a shape near the target (feature distance at most
+    ``check_ratio`` times that of the library shape nearest to the target). Where they do
+    not, the model is extrapolating or its input is wrong (a centerline extracted in the
+    wrong order through a loop, say), and the plan goes to the nearest library shape's pose
+    instead. ``check_neighbours: 0`` turns the check off."""
 
     input: str = "centerline"
     alphas: list[float] = field(default_factory=lambda: [1e-8, 1e-6, 1e-4, 1e-2, 1.0])
     holdout: float = 0.1
     seed: int = 0
     knn: int = 0
+    check_neighbours: int = 5
+    check_ratio: float = 3.0
 
     def validate(self) -> None:
         if self.input not in INPUTS:
@@ -138,6 +147,8 @@ class InverseConfig:
             raise ValueError(f"holdout must be in [0, 1), got {self.holdout}")
         if self.knn < 0:
             raise ValueError(f"knn must be >= 0, got {self.knn}")
+        if self.check_neighbours < 0 or self.check_ratio <= 0:
+            raise ValueError("check_neighbours must be >= 0 and check_ratio > 0")
 
 
 class InversePlanner(_LibraryPlanner):
@@ -152,9 +163,20 @@ class InversePlanner(_LibraryPlanner):
             X, library.R, library.dof_scale)
 
     def estimate(self, s_star: np.ndarray, c_star: np.ndarray) -> np.ndarray:
-        self._check()
+        lib = self._check()
         x = np.asarray(c_star if self.cfg.input == "centerline" else s_star, float).reshape(-1)
-        return self._inside(self.model_.predict(x))
+        r = self._inside(self.model_.predict(x))
+        self.fallback_ = False
+        k = self.cfg.check_neighbours
+        if k and s_star is not None:
+            s_star = np.asarray(s_star, float).reshape(-1)
+            d_feat = np.linalg.norm(lib.S - s_star, axis=1)
+            i_nn = int(np.argmin(d_feat))
+            near = nearest_index(lib.R / lib.dof_scale, r / lib.dof_scale, k)
+            if float(d_feat[near].min()) > self.cfg.check_ratio * float(d_feat[i_nn]) + 1e-12:
+                self.fallback_ = True
+                r = lib.R[i_nn].copy()
+        return r
 
     def plan(self, s_star, c_star, r, s, c) -> np.ndarray:
         return self.estimate(s_star, c_star)[None, :]

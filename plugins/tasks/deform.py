@@ -63,6 +63,8 @@ class DeformConfig:
     divergence_patience: int = 3
     max_estimator_resets: int = 5
     explore_after_plan: bool = True
+    revert_bad_plan: bool = True
+    plan_accept_ratio: float = 0.5
     fit: FitSettings = field(default_factory=FitSettings)
     diagnosis: diagnosis.DiagnosisConfig = field(default_factory=diagnosis.DiagnosisConfig)
     difficulty_edges: list[float] = field(default_factory=lambda: [0.1, 0.2, 0.4])
@@ -95,6 +97,8 @@ class DeformConfig:
             divergence_patience=self.divergence_patience,
             max_estimator_resets=self.max_estimator_resets,
             explore_after_plan=self.explore_after_plan,
+            revert_bad_plan=self.revert_bad_plan,
+            plan_accept_ratio=self.plan_accept_ratio,
         )
 
 
@@ -265,6 +269,7 @@ class DeformTask(Plugin):
             "n_limit_steps": float(sum(r.n_limit_steps for r in results)),
             "steps_plan": float(np.median([r.steps_plan for r in results])),
             "steps_explore": float(np.median([r.steps_explore for r in results])),
+            "n_plans_reverted": float(sum(r.plan_reverted for r in results)),
             **self._diagnosis_summary(rows, tc.difficulty_edges),
         }
 
@@ -278,6 +283,7 @@ class DeformTask(Plugin):
             "steps": int(res.steps),
             "steps_plan": int(res.steps_plan),
             "steps_explore": int(res.steps_explore),
+            "plan_reverted": bool(res.plan_reverted),
             "initial_error_rel": round(t.initial_error_rel, 6),
             "difficulty": diagnosis.difficulty_bin(t.initial_error_rel, edges),
             "path_steps": round(t.path_steps, 3),
@@ -319,8 +325,10 @@ class DeformTask(Plugin):
         """Markdown table of a sweep: one row per job, with the paper's Table 2 beside."""
         if not runs:
             return ""
-        keys = ["estimator.name", "controller.name", "features.name", "features.p"]
-        varying = [k for k in keys if len({r.data.params.get(k) for r in runs}) > 1] or keys[:1]
+        # every swept key: the params whose values differ between the jobs
+        all_keys = sorted(set().union(*(r.data.params for r in runs)))
+        varying = [k for k in all_keys if len({r.data.params.get(k) for r in runs}) > 1]
+        varying = varying or ["estimator.name"]
         head = "| job | " + " | ".join(varying) + " | success | median steps | final T3 |"
         lines = [head, "|" + "---|" * (len(varying) + 4)]
         for r in runs:

@@ -298,3 +298,33 @@ def test_close_stops_ends_the_script_and_is_idempotent(make):
         assert not arm.is_moving
     with pytest.raises(RuntimeError, match="reset"):
         b.apply(np.zeros(6))
+
+
+def test_step_constraints_keep_every_rule():
+    """Random steps within the step limits that satisfy the linearised rules pass the
+    layer's own feasibility check (no clamp, no refusal), near the distance limits too."""
+    from rodexp.plugins.backends.ur5.backend import UR5Config, _default_arms
+    from rodexp.plugins.backends.ur5.safety import SafetyLayer, SafetyLimits
+
+    c = UR5Config()
+    boxes = np.array([a.box for a in _default_arms()], dtype=float)
+    lim = SafetyLimits(period_s=1.0, max_linear_speed_mps=0.01, max_angular_speed_radps=0.1,
+                       boxes=boxes, max_gripper_distance_m=0.95 * c.rod_length_m,
+                       min_gripper_distance_m=0.05)
+    layer = SafetyLayer(lim, lambda reason: None)
+    rng = np.random.default_rng(0)
+    max_step = np.array([0.01, 0.01, 0.1, 0.01, 0.01, 0.1])
+    r = np.array(c.start_r, dtype=float)
+    n_ok, slack = 0, np.inf
+    for k in range(600):
+        cons = layer.step_constraints(r, max_step)
+        slack = min(slack, float(cons.b.min()))
+        u = rng.uniform(-max_step, max_step)
+        u[[0, 3]] += (-0.01, 0.01) if k < 300 else (0.01, -0.01)  # stretch, then squeeze
+        u = np.clip(u, -max_step, max_step)
+        if cons.violation(u) > 0:
+            continue
+        assert layer.violation(r + u) is None
+        r = r + u
+        n_ok += 1
+    assert n_ok > 50 and slack < 0.01  # ... and a distance rule was reached

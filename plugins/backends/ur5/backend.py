@@ -552,6 +552,12 @@ class UR5Backend(Plugin):
         self._require()
         return self.r_.copy()
 
+    def step_constraints(self, max_step: np.ndarray) -> Any:
+        """The safety rules at the measured pose as limits of the next increment (the
+        constrained controller keeps them; ``SafetyLayer.step_constraints``)."""
+        self._require()
+        return self.safety.step_constraints(self.r_, max_step)
+
     def report_lost(self, reason: str = "reported by the caller") -> None:
         """The rod is lost (e.g. the centerline extractor failed): stop both arms now; until
         ``clear_lost()`` or ``reset()`` only zero commands are accepted (others raise
