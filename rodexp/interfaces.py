@@ -102,11 +102,9 @@ class StepConstraints:
     def violation(self, u: np.ndarray) -> float:
         """Largest violation of any limit by ``u`` (0 when feasible)."""
         u = np.asarray(u, dtype=float)
-        worst = max(float(np.max(self.lower - u, initial=0.0)),
-                    float(np.max(u - self.upper, initial=0.0)))
-        if self.A.size:
-            worst = max(worst, float(np.max(self.A @ u - self.b, initial=0.0)))
-        return worst
+        parts = (self.lower - u, u - self.upper, self.A @ u - self.b) if self.A.size else (
+            self.lower - u, u - self.upper)
+        return max(float(np.concatenate(parts).max()), 0.0)
 
     def binding(self, u: np.ndarray) -> tuple[str, ...]:
         """The limits that stop ``u``: within one step of the current pose (slack at most

@@ -163,3 +163,48 @@ def test_ur5_simulated_cell_servoes_through_the_ur5_code_path(shared_outputs):
     arts = {a.path for a in client.list_artifacts(run.info.run_id)}
     assert "recording" not in arts  # recordings stay in the run folder (large)
     assert (Path(run.data.tags["rodexp.run_dir"]) / "recording").is_dir()
+
+
+@pytest.mark.slow
+def test_planner_sweep_and_the_failure_report(shared_outputs):
+    """`rodexp -m +experiment=paper_table2_dual_arm planner=none,inverse`, then the report's
+    failure table: every target has a reason, and the global layer is side by side."""
+    outputs = shared_outputs
+    _run(["-m", "+experiment=paper_table2_dual_arm", "estimator=r1", "planner=none,inverse",
+          "features=pca", "task.n_targets=6", "task.plots=false"], outputs)
+    client, runs = _runs(outputs, "deform")
+    parent = max((r for r in runs if r.data.tags.get("rodexp.run_kind") == "sweep"),
+                 key=lambda r: r.info.start_time)
+    jobs = {r.data.params["planner.name"]: r for r in runs
+            if r.data.tags.get("mlflow.parentRunId") == parent.info.run_id}
+    assert set(jobs) == {"none", "inverse"}
+    from rodexp.diagnosis import REASONS
+
+    for r in jobs.values():
+        m = r.data.metrics
+        assert r.info.status == "FINISHED"
+        assert sum(m[f"n_{reason}"] for reason in REASONS) == 6, m
+        assert sum(m[f"n_targets_bin{k}"] for k in range(4)) == 6, m
+        assert m["n_converged"] == pytest.approx(6 * m["success_rate"])
+    # measured on 6 targets (target_seed 2021): inverse 6/6 in a median of 66 steps
+    # (plan ~55, exploration 12), none 1/6 (the paper's local servo); margins for
+    # other machines
+    assert jobs["inverse"].data.metrics["success_rate"] >= 5 / 6
+    assert jobs["inverse"].data.metrics["steps_plan"] > 0
+    assert jobs["inverse"].data.metrics["success_rate"] > jobs["none"].data.metrics[
+        "success_rate"]
+    rows = client.download_artifacts(jobs["inverse"].info.run_id, "diagnosis/targets.json")
+    import json
+
+    table = json.loads(Path(rows).read_text())["targets"]
+    assert len(table) == 6 and {"reason", "initial_error_rel", "path_steps",
+                                "path_snapped", "difficulty"} <= set(table[0])
+    proc = _run(["task=report", f"task.parent_run_ids=[{parent.info.run_id}]",
+                 "task.plots=false"], outputs)
+    report = Path(proc.stdout.split("[rodexp] report: ")[1].split()[0]).read_text()
+    assert "## Servo diagnosis" in report and "planner.name" in report
+    diag = report.split("## Servo diagnosis")[1]
+    import re
+
+    for planner in ("none", "inverse"):  # one row per planner: 6 targets each
+        assert re.search(rf"\| r1 \| {planner} \| 6 \| ", diag), diag[:2000]
