@@ -134,14 +134,20 @@ def test_dual_arm_deform_runs_end_to_end(shared_outputs):
 def test_closed_loop_with_vision_converges(shared_outputs):
     """backend.observation=image: rendered frames -> SOM -> features -> estimator -> MPC."""
     outputs = shared_outputs
-    _run(["backend.observation=image", "centerline=som", "features=pca", "task.n_targets=2",
-          "task.fit.samples=800"], outputs)
+    # target_seed 5: three targets 0.17 to 0.23 L from the start. (The default target_seed 0
+    # has, as its second target, a rod bent so tightly that its two halves touch in the
+    # image: the mask merges them and the step count of that target went 87 / 145 / 197 / not
+    # converged with other BLAS kernels and controllers; it belongs with the vision work on
+    # crossings, not in a test of the loop.) Measured here: 27, 25 and 21 steps, 1.14 px,
+    # the same with OPENBLAS_CORETYPE=Prescott and Haswell.
+    _run(["backend.observation=image", "centerline=som", "features=pca", "task.n_targets=3",
+          "task.target_seed=5", "task.fit.samples=800"], outputs)
     client, runs = _runs(outputs, "deform")
     run = max(runs, key=lambda r: r.info.start_time)
     assert run.data.tags["rodexp.observation"] == "image"
     m = run.data.metrics
     assert m["success_rate"] == 1.0 and m["final_rms_px"] <= 1.5, m
-    assert m["steps"] < 80
+    assert m["steps"] < 60, m  # about twice the measured median (25)
 
 
 @pytest.mark.slow
