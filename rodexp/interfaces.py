@@ -99,6 +99,12 @@ class StepConstraints:
     max_step: np.ndarray
     names: tuple[str, ...] = ()
 
+    @property
+    def zero_feasible(self) -> bool:
+        """Whether u = 0 (staying put) keeps every limit."""
+        return bool(np.all(self.lower <= 0.0) and np.all(self.upper >= 0.0)
+                    and np.all(self.b >= 0.0))
+
     def violation(self, u: np.ndarray) -> float:
         """Largest violation of any limit by ``u`` (0 when feasible)."""
         u = np.asarray(u, dtype=float)

@@ -28,8 +28,8 @@ from rodexp.interfaces import (
     Observation,
     ObservationError,
     SolverError,
-    StepConstraints,
 )
+from rodexp.qp import project
 
 
 @dataclass
@@ -528,16 +528,6 @@ def _explore(run: _Run, init: JacobianInit) -> bool:
     run.estimator.reset(run.J0.copy())
     run.j_ready = True
     return True
-
-
-def project(u: np.ndarray, cons: StepConstraints) -> np.ndarray:
-    """The feasible increment nearest to ``u``: argmin |v - u|^2 s.t. the constraints (a
-    small QP, quadprog). Falls back to ``u`` clipped to the box if the QP has no solution."""
-    from rodexp.qp import solve_qp
-
-    q = u.size
-    v = solve_qp(np.eye(q), u, cons)
-    return v if v is not None else np.clip(u, cons.lower, cons.upper)
 
 
 def servo(

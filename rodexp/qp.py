@@ -16,7 +16,7 @@ import numpy as np
 
 from rodexp.interfaces import StepConstraints
 
-__all__ = ["solve_qp", "SOLVERS"]
+__all__ = ["solve_qp", "project", "SOLVERS"]
 
 SOLVERS = ("quadprog", "clarabel", "osqp", "cvxopt", "daqp", "highs", "piqp", "proxqp")
 
@@ -91,3 +91,11 @@ def solve_qp(P: np.ndarray, c: np.ndarray, cons: StepConstraints,
         P, G = sparse.csc_matrix(P), sparse.csc_matrix(G)
     x = qpsolvers.solve_qp(P, -c, G, h, solver=solver)
     return None if x is None else np.asarray(x, dtype=float)
+
+
+def project(u: np.ndarray, cons: StepConstraints) -> np.ndarray:
+    """The feasible increment nearest to ``u``: argmin |v - u|^2 s.t. the limits (quadprog).
+    Falls back to ``u`` clipped to the bounds if the limits leave no feasible point."""
+    u = np.asarray(u, dtype=float)
+    v = _quadprog(_eye(u.size), u, cons)
+    return v if v is not None else np.clip(u, cons.lower, cons.upper)

@@ -77,7 +77,7 @@ def test_report_skips_empty_sections_and_reads_fake_runs(outputs, tmp_path):
     summary = ReportTask(ReportConfig(output_dir=str(tmp_path / "rep"))).run(ctx)
     md = (tmp_path / "rep" / "report.md").read_text()
     assert summary["n_sections"] == 2
-    assert md.count("_Skipped: no finished `deform` run selected") == 2
+    assert md.count("_Skipped: no finished `deform` run selected") == 3
     assert "_Skipped: no finished `validate_jacobian` run selected" in md
     fig1 = _csv(tmp_path / "rep" / "fig1.csv")
     assert [r["p"] for r in fig1] == ["2", "4", "6"]
@@ -101,12 +101,15 @@ def test_report_on_a_real_sweep_and_validation_run(outputs):
     exp = client.get_experiment_by_name("report")
     run = client.search_runs([exp.experiment_id])[0]
     assert run.info.status == "FINISHED"
-    assert run.data.metrics["n_sections"] == 5.0
+    assert run.data.metrics["n_sections"] == 6.0
     out = Path(run.data.tags["rodexp.report_dir"])
     assert out.parent == outputs / "reports" and str(out) in proc.stdout
     md = (out / "report.md").read_text()
-    for title in ("Table 2", "Table 4", "Fig. 1", "Fig. 6", "Fig. 2"):
+    for title in ("Table 2", "Servo diagnosis", "Table 4", "Fig. 1", "Fig. 6", "Fig. 2"):
         assert f"## {title}" in md
+    failures = {r["estimator"]: r for r in _csv(out / "failures.csv")}
+    assert set(failures) == {"r1", "bfgs"} and float(failures["r1"]["targets"]) == 2
+    assert (out / "success_by_difficulty.csv").exists()
     assert "Skipped" not in md
     t2 = {r["estimator"]: r for r in _csv(out / "table2.csv")}
     assert set(t2) == {"r1", "bfgs"}

@@ -212,18 +212,18 @@ class MPC(Plugin):
                      cons: StepConstraints) -> np.ndarray:
         """The QP step within the limits, scaled to the per-step limits (see the module
         docstring)."""
-        from rodexp.qp import solve_qp
+        from rodexp.qp import project, solve_qp
 
         u = solve_qp(lhs, rhs, cons, self.cfg.solver)
         if u is None:  # no feasible step in the limits' approximation, or a failed solve:
             # the unconstrained step, projected onto the limits (the nearest feasible one)
-            from rodexp.loop import project
-
             u = project(self._solve(lhs, rhs), cons)
         worst = float(np.max(np.abs(u) / cons.max_step)) if u.size else 0.0
-        if worst > 1.0:
-            u = u / worst
-        if cons.violation(u) > 1e-12:
+        if worst <= 1.0:
+            return u
+        u = u / worst
+        # scaling keeps a step feasible when u = 0 is (a convex set containing 0)
+        if not cons.zero_feasible and cons.violation(u) > 1e-12:
             # within one step of a limit: the per-step box among the constraints
             boxed = StepConstraints(
                 np.maximum(cons.lower, -cons.max_step), np.minimum(cons.upper, cons.max_step),
