@@ -122,15 +122,20 @@ def _cache_key(cfg: Any, fit: FitSettings, dataset_sha256: str | None = None) ->
     if dataset_sha256 is not None:
         payload["dataset_sha256"] = dataset_sha256
     else:
-        payload.update({
-            "backend": _plain_cfg(cfg.backend),
-            "centerline": _camera_extractor_cfg(cfg),
-            "fit_samples": fit.samples,
-            "fit_seed": fit.seed,
-            "max_linear_step_m": fit.max_linear_step_m,
-            "max_angular_step_rad": fit.max_angular_step_rad,
-        })
+        payload.update(_motion_payload(cfg, fit))
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _motion_payload(cfg: Any, fit: FitSettings) -> dict[str, Any]:
+    """What determines the random-motion shapes of ``fit`` on this run's backend."""
+    return {
+        "backend": _plain_cfg(cfg.backend),
+        "centerline": _camera_extractor_cfg(cfg),
+        "fit_samples": fit.samples,
+        "fit_seed": fit.seed,
+        "max_linear_step_m": fit.max_linear_step_m,
+        "max_angular_step_rad": fit.max_angular_step_rad,
+    }
 
 
 def _camera_extractor_cfg(cfg: Any) -> Any:
@@ -296,15 +301,7 @@ def shape_library(ctx: Any, fit: FitSettings, features: Any, dof_scale: np.ndarr
 
 
 def _library_key(cfg: Any, fit: FitSettings) -> str:
-    payload = {
-        "version": 1,
-        "backend": _plain_cfg(cfg.backend),
-        "centerline": _camera_extractor_cfg(cfg),
-        "fit_samples": fit.samples,
-        "fit_seed": fit.seed,
-        "max_linear_step_m": fit.max_linear_step_m,
-        "max_angular_step_rad": fit.max_angular_step_rad,
-    }
+    payload = {"version": 1, **_motion_payload(cfg, fit)}
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
