@@ -313,6 +313,7 @@ class _Run:
         self.c = centerline_of(obs, extractor)
         self.s = encode(features, self.c)
         self.r = np.asarray(obs.r, dtype=float).copy()
+        self.r_good = self.r.copy()  # the pose of the last good frame
         self.s_hat = self.s.copy()
         self.history: dict[str, list[float]] = {
             k: [] for k in (
@@ -370,6 +371,7 @@ class _Run:
             self.holding = cfg.on_bad_observation == "hold"
             return True
         self.c = c
+        self.r_good = self.r.copy()
         self.bad_in_row, self.holding = 0, False
         u_applied, self.u_since = self.u_since, np.zeros(backend.q)
         y = s_new - self.s
@@ -515,10 +517,10 @@ def _explore(run: _Run, init: JacobianInit) -> bool:
         cons = run.constraints()
         if cons is not None and cons.violation(u) > 0:
             u = -u  # explore away from a limit
-        s_before, r_before = run.s.copy(), run.r.copy()
+        s_before, r_before = run.s.copy(), run.r_good.copy()
         if not run.step(u, False, 0.0, PHASE_EXPLORE):
             return False
-        if run.bad_in_row == 0:
+        if run.bad_in_row == 0:  # a pair from the last good frame to this one
             U.append(run.r - r_before)
             Y.append(run.s - s_before)
     try:

@@ -256,3 +256,16 @@ def test_servo_without_planner_needs_J0():
         loop.servo(rod, Identity(), registry.create("estimator", "r1"),
                    registry.create("controller", "mpc"), rod._obs().centerline + 1,
                    loop.ServoConfig(), rod.reset(), None)
+
+
+def test_a_bad_frame_while_exploring_after_a_plan_keeps_J0_exact():
+    rod = GlitchyRod({23}, q=2)  # call 23: the second exploratory move (21 plan steps first)
+    feats = Proj(np.random.default_rng(4).normal(size=(4, 40)))
+    r_star = np.array([0.2, -0.15])
+    c_star = (rod.c0 + rod.B @ r_star).reshape(-1, 2)
+    res = loop.servo(rod, feats, registry.create("estimator", "r1"),
+                     registry.create("controller", "mpc"), c_star,
+                     loop.ServoConfig(tol=1e-6, max_steps=200), rod.reset(), None,
+                     planner=GoTo(r_star + np.array([0.004, 0.003])))
+    assert res.converged and res.n_bad_frames == 1 and res.steps_plan == 21
+    np.testing.assert_allclose(res.J, feats.W @ rod.B, rtol=1e-6)
