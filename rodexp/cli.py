@@ -103,6 +103,9 @@ def run(cfg: Any) -> dict[str, float]:
     except (registry.RegistryError, registry.PluginConfigError) as exc:
         print(f"[rodexp] config error: {exc}", file=sys.stderr)
         raise
+    from rodexp.seeding import apply_run_seed
+
+    apply_run_seed(cfg)  # seed=k shifts every seed of the run (rodexp/seeding.py)
     hc = HydraConfig.get() if HydraConfig.initialized() else None
     from hydra.types import RunMode
 

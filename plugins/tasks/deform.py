@@ -186,6 +186,15 @@ class DeformTask(Plugin):
             is_ang = np.asarray(getattr(backend, "dof_is_angular", np.zeros(backend.q, bool)))
             max_step = np.where(is_ang, tc.max_angular_step_rad, tc.max_linear_step_m)
             p = loop.encode(features, loop.centerline_of(obs0, extractor)).size
+            if p < backend.q:
+                import sys
+
+                msg = (f"p = {p} features < q = {backend.q} grasped DOFs: matching p features "
+                       f"leaves a {backend.q - p}-dimensional family of shapes, so the servo "
+                       "may stop at a shape that is not c* (the paper claims convergence to "
+                       f"a neighbourhood only); features.p={backend.q} or more is safer")
+                print(f"[rodexp] warning: {msg}", file=sys.stderr, flush=True)
+                ctx.set_tag("rodexp.warning", msg)
             if planner is not None:
                 t_lib = time.perf_counter()
                 planner.fit(shape_library(ctx, tc.fit, features, max_step))
