@@ -185,6 +185,17 @@ class DeformTask(Plugin):
             servo_cfg = tc.servo_config(L, camera=extractor is not None)
             is_ang = np.asarray(getattr(backend, "dof_is_angular", np.zeros(backend.q, bool)))
             max_step = np.where(is_ang, tc.max_angular_step_rad, tc.max_linear_step_m)
+            backend_step = getattr(backend, "step_limit", None)  # e.g. speed x period
+            if backend_step is not None and np.any(np.asarray(backend_step) < max_step - 1e-12):
+                import sys
+
+                msg = (f"the backend lets through at most {np.round(backend_step, 4).tolist()} "
+                       f"per control period, less than the servo's step limit "
+                       f"{np.round(max_step, 4).tolist()} (task.max_linear_step_m, "
+                       "max_angular_step_rad): steps are shortened; on the UR5 cell raise "
+                       "backend.control_period_s (or the speed limits) to match")
+                print(f"[rodexp] warning: {msg}", file=sys.stderr, flush=True)
+                ctx.set_tag("rodexp.warning_step_limit", msg)
             p = loop.encode(features, loop.centerline_of(obs0, extractor)).size
             if p < backend.q:
                 import sys

@@ -552,6 +552,12 @@ class UR5Backend(Plugin):
         self._require()
         return self.r_.copy()
 
+    @property
+    def step_limit(self) -> np.ndarray:
+        """(6,) the largest increment per control period the safety layer lets through
+        (speed limit x period)."""
+        return self.limits.max_speed * self.limits.period_s
+
     def step_constraints(self, max_step: np.ndarray) -> Any:
         """The safety rules at the measured pose as limits of the next increment (the
         constrained controller keeps them; ``SafetyLayer.step_constraints``)."""
