@@ -71,6 +71,12 @@ class ServoConfig:
       update uses the pair (sum of u, s_new - s_last_good).
     explore_after_plan: with a planner, estimate J_0 again by exploratory moves where the
       planned path ends (J_0 from the start pose describes the start, not the arrival).
+    refine: ``centerline``: when the local servo stalls above tolerance (the median of
+      max_i |u_i| / max_step_i over the last ``refine_window`` steps below ``refine_u_rel``,
+      no limit active), go on servoing on the centerline itself (the 2N coordinates as
+      features, J_0 by exploratory moves there): the shape features can have no gradient
+      left where the shape still differs (their resolution), the centerline always has.
+      ``none``: the paper's servo on the features only.
     revert_bad_plan / plan_accept_ratio: when the planned path ends with T3 above
       ``plan_accept_ratio`` x its value at the start (a plan worth its steps cuts the error
       by far more), go back to the start and servo locally from there.
@@ -94,6 +100,9 @@ class ServoConfig:
     explore_after_plan: bool = True
     revert_bad_plan: bool = True
     plan_accept_ratio: float = 0.5
+    refine: str = "none"
+    refine_window: int = 10
+    refine_u_rel: float = 0.05
 
     def validate(self) -> None:
         allowed = ("hold", "skip", "abort")
@@ -101,6 +110,8 @@ class ServoConfig:
             raise ValueError(f"on_bad_observation {self.on_bad_observation!r} not in {allowed}")
         if self.saturation not in ("scale", "clip"):
             raise ValueError(f"saturation {self.saturation!r} not in ('scale', 'clip')")
+        if self.refine not in ("none", "centerline"):
+            raise ValueError(f"refine {self.refine!r} not in ('none', 'centerline')")
 
 
 @dataclass
@@ -124,6 +135,7 @@ class ServoResult:
     steps_explore: int = 0  # exploratory steps for J_0 after the plan (part of ``steps``)
     r_final: np.ndarray | None = None  # the pose at the end
     plan_reverted: bool = False  # the plan led no closer to c*: back to the start, servoed
+    refined: bool = False  # the servo went on on the centerline (refine=centerline)
 
 
 def saturate(
@@ -230,6 +242,16 @@ def random_target_motion(
         r = np.asarray(obs.r, dtype=float)
 
 
+class CenterlineFeatures:
+    """The centerline itself as features: s = c flattened (2N,). What ``refine=centerline``
+    servoes on once the shape features stall."""
+
+    def encode(self, C: np.ndarray) -> np.ndarray:
+        """(M, 2N) or (M, N, 2) -> (M, 2N)."""
+        C = np.asarray(C, dtype=float)
+        return C.reshape(C.shape[0], -1)
+
+
 def encode(features: Any, c: np.ndarray) -> np.ndarray:
     s = np.asarray(features.encode(c.reshape(1, -1)), dtype=float).reshape(-1)
     if not np.all(np.isfinite(s)):
@@ -331,6 +353,7 @@ class _Run:
         self.u_since = np.zeros(q)  # motion since the last good frame
         self.steps_in: dict[str, int] = {}
         self.plan_reverted = False
+        self.refined = False
 
     def constraints(self):
         return self.backend.step_constraints(self.max_step) if self.constrained else None
@@ -459,6 +482,7 @@ class _Run:
             steps_explore=self.steps_in.get("explore", 0),
             r_final=self.r.copy(),
             plan_reverted=self.plan_reverted,
+            refined=self.refined,
         )
 
 
@@ -596,6 +620,7 @@ def servo(
     elif J0 is None:
         raise ValueError("servo without a planner needs J0")
     accepts = bool(getattr(controller, "accepts_constraints", False))
+    k_servo = run.k
     while going and run.k < cfg.max_steps:
         t_step = time.perf_counter()
         cons = run.constraints()
@@ -608,4 +633,32 @@ def servo(
                 u_raw = controller.command(run.s, run.s_star, estimator.J)
             u, sat, binding = run.limited(np.asarray(u_raw, dtype=float), cons)
         going = run.step(u, sat, (time.perf_counter() - t_step) * 1e3, PHASE_SERVO, binding)
+        if going and cfg.refine == "centerline" and not run.refined and _stalled(run, k_servo):
+            going = _refine(run, cfg)
     return run.result(t0)
+
+
+def _stalled(run: _Run, since: int) -> bool:
+    """The local servo has stopped moving, above tolerance, with no limit active."""
+    w = run.cfg.refine_window
+    if run.k - since < w:
+        return False
+    u_rel = run.history["u_rel"][-w:]
+    limit = run.history["limit"][-w:]
+    return float(np.median(u_rel)) < run.cfg.refine_u_rel and not any(limit)
+
+
+def _refine(run: _Run, cfg: ServoConfig) -> bool:
+    """Go on servoing on the centerline itself (``refine=centerline``): new features, J_0
+    by exploratory moves here. Returns False when the run must end."""
+    run.refined = True
+    run.features = CenterlineFeatures()
+    run.s_star = encode(run.features, run.c_star)
+    run.s = encode(run.features, run.c)
+    bind = getattr(run.estimator, "bind", None)
+    if callable(bind):
+        bind(run.backend, run.features)
+    k0 = run.k
+    going = _explore(run, cfg.jacobian_init)
+    run.steps_in["explore"] = run.steps_in.get("explore", 0) + run.k - k0
+    return going

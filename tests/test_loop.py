@@ -269,3 +269,29 @@ def test_a_bad_frame_while_exploring_after_a_plan_keeps_J0_exact():
                      planner=GoTo(r_star + np.array([0.004, 0.003])))
     assert res.converged and res.n_bad_frames == 1 and res.steps_plan == 21
     np.testing.assert_allclose(res.J, feats.W @ rod.B, rtol=1e-6)
+
+
+class Blind:
+    """Features that see only the first coordinate of the centerline: the servo on them
+    stalls with the shape still off (a feature-resolution limit)."""
+
+    def encode(self, C):
+        C = np.asarray(C).reshape(np.asarray(C).shape[0], -1)
+        return C[:, :1] * 1.0
+
+
+def test_refine_on_the_centerline_finishes_what_blind_features_cannot():
+    rod = LinearRod(q=2)
+    feats = Blind()
+    c_star = (rod.c0 + rod.B @ np.array([0.05, -0.04])).reshape(-1, 2)
+    obs = rod.reset()
+    J0, obs = loop.initial_jacobian(rod, feats, loop.JacobianInit(), 1, obs)
+    est, ctrl = registry.create("estimator", "r1"), registry.create("controller", "mpc")
+    plain = loop.servo(rod, feats, est, ctrl, c_star, loop.ServoConfig(tol=1e-6), obs, J0)
+    assert not plain.converged and not plain.refined
+    obs = rod.reset()
+    J0, obs = loop.initial_jacobian(rod, feats, loop.JacobianInit(), 1, obs)
+    res = loop.servo(rod, feats, est, ctrl, c_star,
+                     loop.ServoConfig(tol=1e-6, refine="centerline"), obs, J0)
+    assert res.converged and res.refined and res.steps_explore == 4
+    assert res.steps < 100

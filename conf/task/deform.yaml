@@ -24,6 +24,9 @@ max_estimator_resets: 5
 explore_after_plan: true      # with a planner: estimate J0 again where the planned path ends
 revert_bad_plan: true         # a plan that ends with T3 > ratio x T3 at the start: back, servo
 plan_accept_ratio: 0.5
+refine: none                  # centerline: when the servo stalls above tol, go on on the centerline
+refine_window: 10             # ... stalled: median |u_i| / max step over this many steps
+refine_u_rel: 0.05            # ... below this, no limit active
 fit:                          # how the features are fitted (cached under outputs/cache)
   samples: 3000               # centerlines from random gripper motions
   seed: 12345

@@ -65,6 +65,9 @@ class DeformConfig:
     explore_after_plan: bool = True
     revert_bad_plan: bool = True
     plan_accept_ratio: float = 0.5
+    refine: str = "none"
+    refine_window: int = 10
+    refine_u_rel: float = 0.05
     fit: FitSettings = field(default_factory=FitSettings)
     diagnosis: diagnosis.DiagnosisConfig = field(default_factory=diagnosis.DiagnosisConfig)
     difficulty_edges: list[float] = field(default_factory=lambda: [0.1, 0.2, 0.4])
@@ -99,6 +102,9 @@ class DeformConfig:
             explore_after_plan=self.explore_after_plan,
             revert_bad_plan=self.revert_bad_plan,
             plan_accept_ratio=self.plan_accept_ratio,
+            refine=self.refine,
+            refine_window=self.refine_window,
+            refine_u_rel=self.refine_u_rel,
         )
 
 
@@ -290,6 +296,7 @@ class DeformTask(Plugin):
             "steps_plan": float(np.median([r.steps_plan for r in results])),
             "steps_explore": float(np.median([r.steps_explore for r in results])),
             "n_plans_reverted": float(sum(r.plan_reverted for r in results)),
+            "n_refined": float(sum(r.refined for r in results)),
             **self._diagnosis_summary(rows, tc.difficulty_edges),
         }
 
@@ -304,6 +311,7 @@ class DeformTask(Plugin):
             "steps_plan": int(res.steps_plan),
             "steps_explore": int(res.steps_explore),
             "plan_reverted": bool(res.plan_reverted),
+            "refined": bool(res.refined),
             "initial_error_rel": round(t.initial_error_rel, 6),
             "difficulty": diagnosis.difficulty_bin(t.initial_error_rel, edges),
             "path_steps": round(t.path_steps, 3),
