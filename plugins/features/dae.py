@@ -49,7 +49,15 @@ import numpy as np
 
 from .base import FeaturesBase, FeaturesInputError
 from .normalize import denormalize, fit_center_scale, normalize
-from .serialization import FeaturesFileError, check_meta, check_shape, make_meta, read_torch
+from .serialization import (
+    FeaturesFileError,
+    check_meta,
+    check_shape,
+    make_meta,
+    read_torch,
+    seal,
+    verify_sha256,
+)
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
@@ -101,6 +109,11 @@ def fold_sequential(seq: Any) -> list[tuple[np.ndarray, np.ndarray, str]]:
         else:  # pragma: no cover - only the modules built below occur
             raise TypeError(f"cannot fold module {m!r}")
     return [(np.ascontiguousarray(W.T), b.copy(), act) for W, b, act in layers]
+
+
+def _sealed_arrays(state: dict[str, Any], mean: Any) -> dict[str, Any]:
+    """What the checksum of a DAE file covers: every state_dict tensor and the mean."""
+    return {**{f"state_dict/{k}": v for k, v in state.items()}, "mean": mean}
 
 
 class DAEFeatures(FeaturesBase):
@@ -301,7 +314,8 @@ class DAEFeatures(FeaturesBase):
 
     # -- files -----------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
-        """Write one torch file: JSON metadata, the state_dict and the normalisation.
+        """Write one torch file: JSON metadata, the state_dict and the normalisation, sealed
+        with the SHA-256 of that content (:func:`~.serialization.seal`).
 
         Read back with :meth:`load` (``torch.load(..., weights_only=True)``). Returns the path.
         """
@@ -313,18 +327,18 @@ class DAEFeatures(FeaturesBase):
         meta = make_meta("dae", self._config_dict(), n_points=self.n_points_, p=self.p,
                          scale=self.scale_, history=self.history_,
                          best_epoch=self.best_epoch_)
-        payload = {
-            "meta": json.dumps(meta),
-            "state_dict": {k: v.detach().cpu() for k, v in self.model_.state_dict().items()},
-            "mean": torch.from_numpy(self.mean_.copy()),
-        }
+        state = {k: v.detach().cpu() for k, v in self.model_.state_dict().items()}
+        mean = torch.from_numpy(self.mean_.copy())
+        meta = seal(meta, _sealed_arrays(state, mean))
+        payload = {"meta": json.dumps(meta), "state_dict": state, "mean": mean}
         torch.save(payload, path)
         return path
 
     @classmethod
     def load(cls, path: str | Path) -> DAEFeatures:
         """Read a file written by :meth:`save` with ``weights_only=True``; checks format,
-        version and every tensor's shape against the architecture in the file's config."""
+        version, every tensor's shape against the architecture in the file's config, and the
+        checksum (FeaturesFileError naming the file)."""
         import torch
 
         payload = read_torch(path)
@@ -351,6 +365,7 @@ class DAEFeatures(FeaturesBase):
             )
         for key, ref in expected.items():
             check_shape(key, state[key], tuple(ref.shape), path)
+        verify_sha256(meta, _sealed_arrays(state, mean), path)
         model.load_state_dict(state)
         obj.history_ = meta.get("history", {"train_loss": [], "val_loss": []})
         obj.best_epoch_ = meta.get("best_epoch", -1)

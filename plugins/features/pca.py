@@ -24,6 +24,8 @@ from .serialization import (
     make_meta,
     read_npz,
     save_npz,
+    seal,
+    verify_sha256,
 )
 
 
@@ -95,18 +97,21 @@ class PCAFeatures(FeaturesBase):
 
     # -- files -----------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
-        """Write a pickle-free ``.npz`` (``.npz`` appended if missing); return its path."""
+        """Write a pickle-free ``.npz`` (``.npz`` appended if missing), sealed with the
+        SHA-256 of its content (:func:`~.serialization.seal`); return its path."""
         self._check_fitted()
         meta = make_meta("pca", self._config_dict(), n_points=self.n_points_, p=self.p)
-        return save_npz(path, meta, {
+        arrays = {
             "mean": self.mean_, "components": self.components_,
             "explained_variance": self.explained_variance_,
             "explained_variance_ratio": self.explained_variance_ratio_,
-        })
+        }
+        return save_npz(path, seal(meta, arrays), arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> PCAFeatures:
-        """Read a file written by :meth:`save`; checks format, version and array shapes."""
+        """Read a file written by :meth:`save`; checks format, version, array shapes and the
+        checksum (FeaturesFileError naming the file)."""
         meta, arrays = read_npz(path)
         check_meta(meta, "pca", path)
         obj = cls(**meta["config"])
@@ -121,5 +126,6 @@ class PCAFeatures(FeaturesBase):
             if key not in arrays:
                 raise FeaturesFileError(f"{path}: array {key!r} is missing")
             check_shape(key, arrays[key], shape, path)
-        obj._set(**arrays)
+        verify_sha256(meta, arrays, path)
+        obj._set(**{k: arrays[k] for k in expected})
         return obj
