@@ -6,8 +6,14 @@
     rodexp --list                            # what is registered, by kind
     rodexp --recover RUN_DIR                 # after a SIGKILL: upload what MLflow lacks
 
-Before anything runs, every selected plugin's parameters are checked against its schema, so
-a mistyped key fails at once with its name and the allowed ones.
+Before anything runs, every selected plugin's parameters are checked against its schema, and
+the top-level keys against the primary config's (``+estimatr=bfgs`` is refused like any other
+unknown key), so a mistyped key fails at once with its name and the allowed ones. Such a
+user error (also an unreachable tracking store, or a model or dataset that does not fit the
+run) prints one ``[rodexp] config error: ...`` line and exits with status 2 (1 for an error
+raised inside the task, whose traceback is in the run folder's ``error.txt``); the full
+traceback is printed with ``HYDRA_FULL_ERROR=1``. Ctrl-C ends a run as KILLED within about
+2 s (exit status 130).
 
 In a multirun a job that raises is marked FAILED in MLflow and the other jobs go on; the
 command then exits with status 1. ``optimize_metric`` (a summary metric's name or an
@@ -18,6 +24,9 @@ failed Optuna trial).
 
 from __future__ import annotations
 
+import contextlib
+import difflib
+import os
 import signal
 import sys
 from importlib import resources
@@ -25,8 +34,31 @@ from pathlib import Path
 from typing import Any
 
 from rodexp import registry
+from rodexp.interfaces import RodexpError
 
 GROUPS = ("backend", "centerline", "features", "estimator", "controller", "task")
+#: top-level keys besides the plugin groups (the rest of conf/config.yaml is added to these)
+OTHER_TOP_LEVEL = ("paths", "seed", "optimize_metric")
+#: errors that are the user's to fix: one clear line, no traceback (HYDRA_FULL_ERROR=1: all)
+USER_ERRORS = (registry.RegistryError, registry.PluginConfigError, RodexpError)
+
+
+def _full_error() -> bool:
+    return os.environ.get("HYDRA_FULL_ERROR", "") not in ("", "0")
+
+
+@contextlib.contextmanager
+def exit_on_user_error(prefix: str = "config error", code: int = 2):
+    """Turn a :data:`USER_ERRORS` exception into ``[rodexp] <prefix>: <message>`` on stderr
+    and ``SystemExit(code)`` (Hydra prints no traceback for it); re-raised unchanged with
+    ``HYDRA_FULL_ERROR=1``."""
+    try:
+        yield
+    except USER_ERRORS as exc:
+        print(f"[rodexp] {prefix}: {exc}", file=sys.stderr, flush=True)
+        if _full_error():
+            raise
+        raise SystemExit(code) from None
 
 
 def conf_dir() -> str:
@@ -62,8 +94,47 @@ def _register_plugin_configs() -> None:
             cs.store(group=kind, name=name, node=node)
 
 
+def top_level_keys() -> list[str]:
+    """The keys a config may have at its top: the plugin groups, ``paths``, ``seed``,
+    ``optimize_metric`` and whatever else ``conf/config.yaml`` defines."""
+    import yaml
+
+    keys = set(GROUPS) | set(OTHER_TOP_LEVEL)
+    try:
+        primary = yaml.safe_load((Path(conf_dir()) / "config.yaml").read_text()) or {}
+        keys |= {k for k in primary if k not in ("defaults", "hydra")}
+    except (OSError, yaml.YAMLError):  # pragma: no cover - packaged configs are readable
+        pass
+    return sorted(keys)
+
+
+def _check_top_level(cfg: Any) -> None:
+    allowed = top_level_keys()
+    unknown = [str(k) for k in cfg.keys() if str(k) not in allowed]
+    if unknown:
+        parts = []
+        for key in unknown:
+            hint = difflib.get_close_matches(key, allowed, n=1)
+            parts.append(f"{key!r}" + (f" (did you mean {hint[0]!r}?)" if hint else ""))
+        raise registry.PluginConfigError(
+            f"unknown top-level key {', '.join(parts)}; allowed: {', '.join(allowed)} "
+            "(a plugin is chosen with GROUP=NAME, e.g. estimator=bfgs; a preset with "
+            "+experiment=NAME)")
+    seed = cfg.get("seed", 0)
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+        raise registry.PluginConfigError(
+            f"seed must be an integer (seed=0, seed=1, or a sweep seed=0,1,2), got {seed!r}")
+    expr = cfg.get("optimize_metric")
+    if expr is not None and not isinstance(expr, str):
+        raise registry.PluginConfigError(
+            f"optimize_metric must be a summary metric's name or an expression of them "
+            f"(e.g. 'steps + 300 * (1 - success_rate)'), or null; got {expr!r}")
+
+
 def validate(cfg: Any) -> dict[str, Any]:
-    """Check every selected plugin's params against its schema; return the Config objects."""
+    """Check the top-level keys and every selected plugin's params against its schema; return
+    the Config objects."""
+    _check_top_level(cfg)
     out = {}
     for kind in GROUPS:
         node = cfg.get(kind)
@@ -83,21 +154,29 @@ def validate(cfg: Any) -> dict[str, Any]:
 def run(cfg: Any) -> dict[str, float]:
     """Run one job: validate, open its MLflow run, run the task, close the run."""
     from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
 
     from rodexp import tracking
 
-    try:
-        validate(cfg)
-    except (registry.RegistryError, registry.PluginConfigError) as exc:
-        print(f"[rodexp] config error: {exc}", file=sys.stderr)
-        raise
     hc = HydraConfig.get() if HydraConfig.initialized() else None
-    from hydra.types import RunMode
-
     multirun = hc is not None and hc.mode == RunMode.MULTIRUN
     run_dir = Path(hc.runtime.output_dir) if hc is not None else tracking.output_root(cfg) / "run"
-    tracker = tracking.start_run(cfg, run_dir, hc)
-    ctx = tracking.RunContext(cfg, run_dir, tracker)
+    try:
+        validate(cfg)
+        tracker = tracking.start_run(cfg, run_dir, hc)
+    except USER_ERRORS as exc:
+        prefix = "tracking error" if isinstance(exc, tracking.TrackingStoreError) \
+            else "config error"
+        if not multirun or _full_error():
+            with exit_on_user_error(prefix):
+                raise
+        # a sweep goes on with its other jobs; the parent counts this one as failed
+        print(f"[rodexp] {prefix}: {exc}", file=sys.stderr, flush=True)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / tracking.CONFIG_ERROR_FILE).write_text(f"{prefix}: {exc}\n")
+        print(f"[rodexp] job #{hc.job.num} not run; the other jobs go on", file=sys.stderr,
+              flush=True)
+        return {"status": "FAILED", "error": f"{type(exc).__name__}: {exc}"}
     print(
         f"[rodexp] task {cfg.task.name}: run folder {run_dir}\n"
         f"[rodexp] MLflow run {tracker.run_id} (experiment {cfg.task.name!r}) at {tracker.uri}",
@@ -115,6 +194,8 @@ def run(cfg: Any) -> dict[str, float]:
     status = "FAILED"
     failure: Exception | None = None
     try:
+        ctx = tracking.RunContext(cfg, run_dir, tracker,
+                                  overrides=list(hc.overrides.task) if hc is not None else [])
         task = ctx.create("task")
         summary = task.run(ctx) or {}
         ctx.log_metrics({k: v for k, v in summary.items() if _is_number(v)})
@@ -125,8 +206,6 @@ def run(cfg: Any) -> dict[str, float]:
         raise
     except Exception as exc:
         tracking.failure_artifact(tracker, exc)
-        if not multirun:
-            raise
         failure = exc  # a sweep goes on with its other jobs (Hydra would stop after the batch)
     except BaseException as exc:
         tracking.failure_artifact(tracker, exc)
@@ -137,6 +216,13 @@ def run(cfg: Any) -> dict[str, float]:
         tracker.terminate(status)
         print(f"[rodexp] run {tracker.run_id} {status}", flush=True)
     if failure is not None:
+        if not multirun:
+            if isinstance(failure, USER_ERRORS) and not _full_error():
+                print(f"[rodexp] error: {failure}\n[rodexp] (traceback in "
+                      f"{run_dir / 'error.txt'}; HYDRA_FULL_ERROR=1 prints it)",
+                      file=sys.stderr, flush=True)
+                raise SystemExit(1)
+            raise failure
         import traceback
 
         traceback.print_exception(failure, file=sys.stderr)
@@ -209,8 +295,9 @@ def _print_summary(cfg: Any, summary: dict, run_dir: Path, tracker: Any) -> None
     items = ", ".join(
         f"{k}={v:.6g}" if isinstance(v, float) else f"{k}={v}" for k, v in summary.items()
     )
-    uri = tracker.uri
-    ui = f"mlflow ui --backend-store-uri {uri}" if uri.startswith("sqlite:") else uri
+    from rodexp import tracking
+
+    ui = tracking.ui_address(tracker.uri, tracker.experiment_id, tracker.run_id)
     print(f"[rodexp] {cfg.task.name}: {items}\n[rodexp] browse: {ui}", flush=True)
 
 
@@ -233,9 +320,10 @@ def main(argv: list[str] | None = None) -> Any:
         from rodexp.recovery import recover
 
         if len(argv) != 2:
-            print("usage: rodexp --recover RUN_DIR", file=sys.stderr)
+            print("usage: rodexp --recover RUN_DIR | SWEEP_DIR", file=sys.stderr)
             return 2
-        print(recover(argv[1]))
+        with exit_on_user_error("recover"):
+            print(recover(argv[1]))
         return 0
     _register_plugin_configs()
 
@@ -247,7 +335,13 @@ def main(argv: list[str] | None = None) -> Any:
 
     sys.argv = [sys.argv[0], *argv]
     tracking.LAST_SWEEP.clear()
-    result = _app()
+    try:
+        result = _app()
+    except KeyboardInterrupt:
+        if _full_error():
+            raise
+        print("[rodexp] interrupted", file=sys.stderr, flush=True)
+        raise SystemExit(130) from None
     if tracking.LAST_SWEEP.get("n_failed"):
         raise SystemExit(1)  # a multirun with failed jobs (all jobs ran; see the parent run)
     return result

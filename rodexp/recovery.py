@@ -1,12 +1,33 @@
-"""Recover a run that was killed without a chance to clean up (SIGKILL, power loss).
+"""Recover a run, or a whole sweep, that MLflow did not hear the end of.
 
 Every run writes its per-step metrics to ``<run dir>/metrics.jsonl`` as they happen (one
-flushed line per ``log_metrics`` call) and sends them to MLflow in batches. A process killed
-with SIGKILL loses at most the last unsent batch in MLflow and leaves the run RUNNING;
-``recover(run_dir)`` uploads every line MLflow does not have yet and marks the run FAILED
-(or another status you choose), so nothing that was completed is lost::
+flushed line per ``log_metrics`` call) and sends them, with its params, tags, artifacts and
+final status, to MLflow from a background thread (:mod:`rodexp.tracking`). What can be left
+behind:
+
+* a run killed with SIGKILL or by a power cut: MLflow lacks the last unsent records and
+  shows the run RUNNING;
+* a run whose tracking store stopped answering: what it did not send is listed in
+  ``<run dir>/mlflow_pending.jsonl`` (params, tags, artifacts, the final status), the
+  metrics are in ``metrics.jsonl``;
+* a sweep killed with SIGKILL: its parent run stays RUNNING, and so may its jobs.
+
+``recover(path)`` puts all of it into MLflow::
 
     rodexp --recover outputs/runs/2026-12-13/05-10-02-123456_deform
+    rodexp --recover outputs/multirun/2026-12-13/05-10-02-123456      # a sweep folder
+
+For a run folder: every metric value MLflow does not have yet is uploaded, the pending
+records are sent (artifacts that still exist on disk), and a run still RUNNING is closed with
+the status it recorded (KILLED after Ctrl-C) or FAILED, tagged ``rodexp.recovered``. For a
+sweep folder (``mlflow_parent.json``): every job folder is recovered, then the parent is
+closed FAILED with its ``rodexp.n_jobs`` / ``rodexp.n_failed`` tags. Running it again
+uploads nothing twice.
+
+The run is found by ``<run dir>/mlflow_run.json`` (written when the run starts, with the
+tracking URI it used), or for older folders by the tag ``rodexp.run_dir`` (folder names with
+quotes included). The store is checked first (:func:`rodexp.tracking.check_store`), so an
+unreachable one fails within seconds, naming the URI.
 """
 
 from __future__ import annotations
@@ -16,51 +37,141 @@ from pathlib import Path
 from typing import Any
 
 from rodexp import tracking
+from rodexp.interfaces import RodexpError
+
+
+class RecoveryError(RodexpError):
+    """A folder that is missing, not a run or sweep folder, or whose run MLflow lacks."""
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
     """Complete lines of a metrics.jsonl file (a torn last line is ignored)."""
     rows = []
-    for line in Path(path).read_text().splitlines():
+    path = Path(path)
+    if not path.is_file():
+        return rows
+    for line in path.read_text(errors="replace").splitlines():
         try:
-            rows.append(json.loads(line))
+            row = json.loads(line)
         except json.JSONDecodeError:
             continue
+        if isinstance(row, dict):
+            rows.append(row)
     return rows
 
 
+def _filter_value(value: str) -> str | None:
+    """``value`` quoted for an MLflow filter string (None if it holds both kinds of quote)."""
+    if "'" not in value:
+        return f"'{value}'"
+    if '"' not in value:
+        return f'"{value}"'
+    return None
+
+
+def _run_file(run_dir: Path) -> dict[str, Any]:
+    path = run_dir / tracking.RUN_FILE
+    if not path.is_file():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise RecoveryError(f"{path}: not valid JSON ({exc})") from None
+    return data if isinstance(data, dict) else {}
+
+
+def _uri_for(run_dir: Path, uri: str | None) -> str:
+    """The store of a run folder: ``uri`` if given, else the one its run was created in
+    (``mlflow_run.json``; a SQLite file that no longer exists there is skipped), else the
+    current default (``MLFLOW_TRACKING_URI`` or ``outputs/mlflow.db``)."""
+    if uri:
+        return uri
+    recorded = _run_file(run_dir).get("tracking_uri")
+    if recorded:
+        path = tracking._sqlite_path(recorded)  # noqa: SLF001
+        if path is None or Path(path).is_file():
+            return str(recorded)
+    return tracking.tracking_uri()
+
+
 def find_run(run_dir: Path, uri: str | None = None) -> Any:
-    client = tracking._client(uri or tracking.tracking_uri())
+    """The MLflow run of ``run_dir``: by ``mlflow_run.json``, else by its ``rodexp.run_dir``
+    tag. RecoveryError if the store has none."""
     run_dir = Path(run_dir).resolve()
+    uri = _uri_for(run_dir, uri)
+    client = tracking._client(uri)  # noqa: SLF001
+    run_id = _run_file(run_dir).get("run_id")
+    if run_id:
+        try:
+            return client.get_run(run_id)
+        except Exception as exc:  # noqa: BLE001 - not in this store
+            raise RecoveryError(
+                f"{run_dir}: its run {run_id} (mlflow_run.json) is not in the tracking store "
+                f"{uri} ({type(exc).__name__}); set MLFLOW_TRACKING_URI to the store it was "
+                "created in") from None
+    text = str(run_dir)
+    quoted = _filter_value(text)
     for exp in client.search_experiments():
-        runs = client.search_runs(
-            [exp.experiment_id], filter_string=f"tags.`rodexp.run_dir` = '{run_dir}'"
-        )
+        if quoted is not None:
+            runs = client.search_runs([exp.experiment_id],
+                                      filter_string=f"tags.`rodexp.run_dir` = {quoted}")
+        else:  # both quote characters: search the part before them, compare here
+            head = text[: min(text.index("'"), text.index('"'))]
+            runs = [r for r in client.search_runs(
+                [exp.experiment_id], filter_string=f"tags.`rodexp.run_dir` LIKE '{head}%'",
+                max_results=50000) if r.data.tags.get("rodexp.run_dir") == text]
         if runs:
             return runs[0]
-    raise LookupError(f"no MLflow run has tag rodexp.run_dir = {run_dir} in {client.tracking_uri}")
+    raise RecoveryError(f"no MLflow run has tag rodexp.run_dir = {run_dir} in {uri}")
 
 
-def recover(run_dir: str | Path, uri: str | None = None, status: str = "FAILED") -> dict:
-    """Upload the metrics MLflow lacks from ``metrics.jsonl`` and close the run.
+def _classify(path: Path) -> str:
+    if not path.exists():
+        raise RecoveryError(f"no such folder: {path}")
+    if not path.is_dir():
+        raise RecoveryError(f"{path} is a file; give a run folder (it holds metrics.jsonl) or "
+                            f"a sweep folder (it holds {tracking.PARENT_FILE})")
+    if (path / tracking.PARENT_FILE).is_file():
+        return "sweep"
+    if (path / tracking.RUN_FILE).is_file() or (path / "metrics.jsonl").is_file():
+        return "run"
+    raise RecoveryError(
+        f"{path} is neither a run folder (no metrics.jsonl or {tracking.RUN_FILE}) nor a sweep "
+        f"folder (no {tracking.PARENT_FILE}); rodexp prints a run's folder when it starts "
+        "(outputs/runs/<date>/<time>_<task>, or outputs/multirun/<date>/<time> for a sweep)")
 
-    Returns {"run_id", "uploaded", "status"}. A run that already ended keeps its status.
-    """
-    from mlflow.entities import Metric
+
+def recover(path: str | Path, uri: str | None = None, status: str = "FAILED") -> dict:
+    """Recover a run folder or a sweep folder (module docstring).
+
+    Returns ``{"run_id", "uploaded", "status", ...}`` for a run, ``{"parent_run_id",
+    "status", "jobs": [...]}`` for a sweep. A run that already ended keeps its status."""
+    path = Path(path).expanduser().resolve()
+    if _classify(path) == "sweep":
+        return recover_sweep(path, uri, status)
+    return recover_run(path, uri, status)
+
+
+def recover_run(run_dir: str | Path, uri: str | None = None, status: str = "FAILED") -> dict:
+    """Upload the metrics MLflow lacks from ``metrics.jsonl``, send the pending records of
+    ``mlflow_pending.jsonl`` and close the run (see the module docstring)."""
+    from mlflow.entities import Metric, Param, RunTag
 
     run_dir = Path(run_dir).resolve()
-    uri = uri or tracking.tracking_uri()
-    client = tracking._client(uri)
+    uri = _uri_for(run_dir, uri)
+    tracking.check_store(uri)
+    client = tracking._client(uri)  # noqa: SLF001
     run = find_run(run_dir, uri)
     run_id = run.info.run_id
     rows = read_jsonl(run_dir / "metrics.jsonl")
     have: dict[str, set] = {}
     pending = []
     for row in rows:
-        step = int(row.get("step", 0))
-        ts = int(float(row.get("t", 0)) * 1000)
+        step = int(row.get("step", 0) or 0)
+        ts = int(float(row.get("t", 0) or 0) * 1000)
         for key, value in row.items():
-            if key in ("t", "step") or not isinstance(value, (int, float)):
+            if key in ("t", "step") or isinstance(value, bool) or \
+                    not isinstance(value, (int, float)):
                 continue
             if key not in have:
                 have[key] = {m.step for m in client.get_metric_history(run_id, key)}
@@ -69,9 +180,91 @@ def recover(run_dir: str | Path, uri: str | None = None, status: str = "FAILED")
                 have[key].add(step)
     for i in range(0, len(pending), tracking.MAX_BATCH_METRICS):
         client.log_batch(run_id, metrics=pending[i : i + tracking.MAX_BATCH_METRICS])
+    # the records the run could not send (tracking.Tracker.terminate wrote them)
+    journal = run_dir / tracking.PENDING_FILE
+    recorded_status, n_records, missing = None, 0, []
+    for rec in read_jsonl(journal):
+        op = rec.get("op")
+        if rec.get("run_id") not in (None, run_id):
+            continue
+        if op == "params":
+            have_params = client.get_run(run_id).data.params
+            new = [Param(k, str(v)) for k, v in rec["params"].items() if k not in have_params]
+            for i in range(0, len(new), tracking.MAX_BATCH_PARAMS):
+                client.log_batch(run_id, params=new[i : i + tracking.MAX_BATCH_PARAMS])
+        elif op == "tags":
+            client.log_batch(run_id, tags=[RunTag(k, str(v)) for k, v in rec["tags"].items()])
+        elif op == "artifact":
+            local = Path(rec["local"])
+            if not local.exists():
+                missing.append(str(local))
+                continue
+            if local.is_dir():
+                client.log_artifacts(run_id, str(local), rec.get("artifact_path"))
+            else:
+                client.log_artifact(run_id, str(local), rec.get("artifact_path"))
+        elif op == "terminate":
+            recorded_status = rec.get("status")
+            continue
+        else:
+            continue
+        n_records += 1
     final = client.get_run(run_id).info.status
     if final == "RUNNING":
         client.set_tag(run_id, "rodexp.recovered", "true")
-        client.set_terminated(run_id, status)
-        final = status
-    return {"run_id": run_id, "uploaded": len(pending), "status": final}
+        final = recorded_status or status
+        client.set_terminated(run_id, final)
+    if journal.is_file():
+        journal.rename(journal.with_name(journal.name + ".done"))
+    out = {"run_id": run_id, "uploaded": len(pending), "records": n_records, "status": final}
+    if missing:
+        out["missing_artifacts"] = missing
+    return out
+
+
+def recover_sweep(sweep_dir: str | Path, uri: str | None = None,
+                  status: str = "FAILED") -> dict:
+    """Recover every job folder of a sweep, then close its parent run if it is RUNNING."""
+    sweep_dir = Path(sweep_dir).resolve()
+    try:
+        parent_info = json.loads((sweep_dir / tracking.PARENT_FILE).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise RecoveryError(f"{sweep_dir / tracking.PARENT_FILE}: unreadable ({exc})") from None
+    parent = parent_info.get("run_id")
+    uri = uri or parent_info.get("tracking_uri") or tracking.tracking_uri()
+    if tracking._sqlite_path(uri) and not Path(tracking._sqlite_path(uri)).is_file():  # noqa: SLF001
+        uri = tracking.tracking_uri()
+    tracking.check_store(uri)
+    client = tracking._client(uri)  # noqa: SLF001
+    jobs, statuses = [], []
+    for sub in sorted((p for p in sweep_dir.iterdir() if p.is_dir()),
+                      key=lambda p: (not p.name.isdigit(), int(p.name) if p.name.isdigit()
+                                     else 0, p.name)):
+        if (sub / tracking.CONFIG_ERROR_FILE).is_file():
+            jobs.append({"job": sub.name, "status": "CONFIG_ERROR"})
+            statuses.append("CONFIG_ERROR")
+            continue
+        if not ((sub / tracking.RUN_FILE).is_file() or (sub / "metrics.jsonl").is_file()):
+            continue
+        try:
+            res = recover_run(sub, uri, status)
+        except RecoveryError as exc:
+            res = {"status": "MISSING", "error": str(exc)}
+        jobs.append({"job": sub.name, **res})
+        statuses.append(res["status"])
+    try:
+        final = client.get_run(parent).info.status
+    except Exception as exc:  # noqa: BLE001
+        raise RecoveryError(f"{sweep_dir}: its parent run {parent} is not in {uri} "
+                            f"({type(exc).__name__})") from None
+    n_failed = sum(s != "FINISHED" for s in statuses)
+    if final == "RUNNING":
+        client.set_tag(parent, "rodexp.n_jobs", len(statuses))
+        client.set_tag(parent, "rodexp.n_failed", n_failed)
+        client.set_tag(parent, "rodexp.recovered", "true")
+        client.set_tag(parent, "rodexp.error", "the sweep ended without closing its parent run "
+                                               "(recovered)")
+        final = "FAILED"
+        client.set_terminated(parent, final)
+    return {"parent_run_id": parent, "status": final, "n_jobs": len(statuses),
+            "n_failed": n_failed, "jobs": jobs}

@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import importlib
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
@@ -203,9 +204,10 @@ def build_config(schema: type, params: dict[str, Any], where: str) -> Any:
         raise PluginConfigError(
             f"{where}: unknown parameter {', '.join(parts)}; allowed: {', '.join(allowed)}"
         )
+    params = _integral_floats_to_int(schema, _plain(params))
     try:
         base = OmegaConf.structured(schema)
-        merged = OmegaConf.merge(base, OmegaConf.create(_plain(params)))
+        merged = OmegaConf.merge(base, OmegaConf.create(params))
         obj = OmegaConf.to_object(merged)
     except OmegaConfBaseException as exc:
         key = getattr(exc, "full_key", None) or getattr(exc, "key", None)
@@ -229,6 +231,29 @@ def build_config(schema: type, params: dict[str, Any], where: str) -> Any:
         except ValueError as exc:
             raise PluginConfigError(f"{where}: {exc}") from None
     return obj
+
+
+def _integral_floats_to_int(schema: type, params: dict[str, Any]) -> dict[str, Any]:
+    """``max_steps=1e7`` means 10,000,000: a float with an integral value given for an ``int``
+    field (also in nested dataclasses) becomes that int; ``1.5`` still fails with the key."""
+    import typing
+
+    try:
+        hints = typing.get_type_hints(schema)
+    except Exception:  # noqa: BLE001 - unresolvable annotations: leave the values alone
+        return params
+    out = dict(params)
+    for key, value in params.items():
+        hint = hints.get(key)
+        if hint is None:
+            continue
+        args = typing.get_args(hint)
+        is_int = hint is int or (type(None) in args and int in args and len(args) == 2)
+        if is_int and isinstance(value, float) and math.isfinite(value) and value.is_integer():
+            out[key] = int(value)
+        elif dataclasses.is_dataclass(hint) and isinstance(value, dict):
+            out[key] = _integral_floats_to_int(hint, value)
+    return out
 
 
 def _plain(value: Any) -> Any:

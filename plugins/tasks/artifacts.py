@@ -17,14 +17,36 @@ they are loaded; models are opened with
 
 Errors say what was wrong: ``MLflow run 1234 has no artifact model/: is it a train_features
 run?``.
+
+Integrity
+---------
+Every features model file carries the SHA-256 of its content and is verified when it is
+loaded (:mod:`rodexp.plugins.features.serialization`). A *folder* (a features cache entry
+``outputs/cache/features/<key>/``) is sealed with :func:`write_checked`, which writes a
+``SHA256SUMS`` manifest of every file in it (the format of ``sha256sum``, so
+``sha256sum -c SHA256SUMS`` checks it by hand too), and checked with :func:`verify`.
+:func:`verify_or_discard` is what a cache reader calls: a bad entry (a file changed, missing
+or added, or no manifest) is reported with a warning and moved out of the way, so it is
+refitted instead of being used.
+
+Models and data of the wrong size or kind
+-----------------------------------------
+:func:`load_model_for_run` loads ``task.fit.model`` for a run and checks it against the run:
+the number of centerline points N the run's backend (or camera extractor) delivers, and every
+``features`` value the user set on the command line. A contradiction is refused (the model's
+own config is what would run); otherwise the model's real config is logged as the run's
+``features.*`` params and printed. :func:`dataset_checksum` with ``expected`` checks a
+dataset's N and units the same way, before any array is read.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
 import shutil
+import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,7 +63,87 @@ _RUN_ID = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
 class ArtifactError(RodexpError, ValueError):
-    """A reference that names no readable file and no suitable MLflow run."""
+    """A reference that names no readable file and no suitable MLflow run, or a model or
+    dataset that does not fit the run."""
+
+
+class IntegrityError(ArtifactError):
+    """A sealed folder whose files do not match its ``SHA256SUMS`` manifest."""
+
+
+MANIFEST = "SHA256SUMS"
+
+
+def file_sha256(path: str | Path, chunk: int = 1 << 20) -> str:
+    """SHA-256 of a file's bytes (hex)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _files(folder: Path) -> list[str]:
+    return sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*")
+                  if p.is_file() and p.name != MANIFEST)
+
+
+def write_checked(folder: str | Path) -> Path:
+    """Seal ``folder``: write ``<folder>/SHA256SUMS`` with the SHA-256 of every file in it
+    (recursively; lines ``<hex>  <relative path>``, as ``sha256sum`` writes them). Call it
+    after the last file is written and before the folder is published. Returns the manifest."""
+    folder = Path(folder)
+    lines = [f"{file_sha256(folder / rel)}  {rel}\n" for rel in _files(folder)]
+    path = folder / MANIFEST
+    path.write_text("".join(lines))
+    return path
+
+
+def verify(folder: str | Path, what: str = "folder") -> None:
+    """Check ``folder`` against its ``SHA256SUMS``; IntegrityError naming every file that
+    changed, is missing or is not in the manifest (and a folder without a manifest)."""
+    folder = Path(folder)
+    manifest = folder / MANIFEST
+    if not manifest.is_file():
+        raise IntegrityError(
+            f"{what} {folder}: no {MANIFEST} manifest (written by an older rodexp, or "
+            "interrupted), so its files cannot be verified")
+    recorded: dict[str, str] = {}
+    for n, line in enumerate(manifest.read_text().splitlines(), 1):
+        digest, sep, rel = line.partition("  ")
+        if not sep or len(digest) != 64:
+            raise IntegrityError(f"{manifest}: line {n} is not '<sha256>  <file>': {line!r}")
+        recorded[rel] = digest
+    problems = []
+    for rel, digest in recorded.items():
+        path = folder / rel
+        if not path.is_file():
+            problems.append(f"{rel} is missing")
+        elif file_sha256(path) != digest:
+            problems.append(f"{rel} changed (SHA-256 differs from the manifest)")
+    problems += [f"{rel} is not in the manifest" for rel in _files(folder) if rel not in recorded]
+    if problems:
+        raise IntegrityError(f"{what} {folder}: " + "; ".join(problems))
+
+
+def verify_or_discard(folder: str | Path, what: str = "features cache entry") -> bool:
+    """True if ``folder`` matches its manifest. Otherwise print a warning saying why, move the
+    folder out of the way (renamed, then deleted: a parallel reader never sees half of it) and
+    return False, so that the caller rebuilds it."""
+    folder = Path(folder)
+    try:
+        verify(folder, what)
+        return True
+    except IntegrityError as exc:
+        print(f"[rodexp] warning: {exc}; discarding it and fitting again", file=sys.stderr,
+              flush=True)
+    aside = folder.with_name(f".bad-{folder.name}-{os.getpid()}")
+    try:
+        os.rename(folder, aside)
+    except OSError:
+        return False  # removed meanwhile (a parallel job discarded it first)
+    shutil.rmtree(aside, ignore_errors=True)
+    return False
 
 
 @dataclass(frozen=True)
@@ -206,17 +308,80 @@ def dataset_path(ref: str, cache_dir: str | Path, uri: str | None = None) -> tup
     return npz, r
 
 
-def dataset_checksum(ref: str, cache_dir: str | Path, uri: str | None = None) -> str:
-    """The SHA-256 recorded in the dataset's metadata (cheap: no array is read)."""
+def dataset_checksum(ref: str, cache_dir: str | Path, uri: str | None = None,
+                     expected: Expected | None = None) -> str:
+    """The SHA-256 recorded in the dataset's metadata (cheap: no array is read). With
+    ``expected`` (:func:`expected_centerlines`), a dataset of another N or other units than
+    the run's centerlines is refused here, naming both."""
     from rodexp.plugins.backends.sim.dataset import DatasetError, load_dataset
 
     npz, _ = dataset_path(ref, cache_dir, uri)
     json_path = npz.with_suffix(".json")
     try:
-        return str(json.loads(json_path.read_text())["sha256"])
-    except (OSError, KeyError, json.JSONDecodeError):
+        meta = json.loads(json_path.read_text())
+        digest = str(meta["sha256"])
+    except (OSError, KeyError, TypeError, json.JSONDecodeError):
         load_dataset(npz)  # raises the precise DatasetError
         raise DatasetError(f"{json_path}: no sha256 in the metadata") from None
+    if expected is not None:
+        check_dataset_fits(meta, expected, npz)
+    return digest
+
+
+@dataclass(frozen=True)
+class Expected:
+    """What a run's centerlines are: ``n_points`` N (None: unknown), the config key that sets
+    it, and their ``units`` (``m`` in the direct path, ``px`` through a camera)."""
+
+    n_points: int | None
+    key: str
+    units: str
+
+
+def observes_images(cfg: Any) -> bool:
+    """True when the run's centerlines come from camera frames through the ``centerline``
+    extractor (``backend.observation=image``, or a backend that only sees through a camera,
+    such as ``ur5``) -- the rule of :func:`rodexp.plugins.tasks.common.observation_extractor`."""
+    from rodexp import registry
+
+    backend = cfg.get("backend") or {}
+    if backend.get("observation", "centerline") == "image":
+        return True
+    name = backend.get("name")
+    try:
+        return bool(name and getattr(registry.get_class("backend", name), "observes_images",
+                                     False))
+    except registry.RegistryError:
+        return False
+
+
+def expected_centerlines(cfg: Any) -> Expected:
+    """N and units of the centerlines this run's loop will encode (see :class:`Expected`)."""
+    if observes_images(cfg):
+        node, key, units = cfg.get("centerline") or {}, "centerline.n_points", "px"
+    else:
+        node, key, units = cfg.get("backend") or {}, "backend.n_points", "m"
+    n = node.get("n_points") if hasattr(node, "get") else None
+    return Expected(int(n) if n is not None else None, key, units)
+
+
+def check_dataset_fits(meta: dict, expected: Expected, path: Any) -> None:
+    """Refuse a dataset whose N or centerline units differ from the run's (DatasetError)."""
+    from rodexp.plugins.backends.sim.dataset import DatasetError
+
+    n = meta.get("n_points")
+    if expected.n_points is not None and n is not None and int(n) != expected.n_points:
+        raise DatasetError(
+            f"{path}: the dataset's centerlines have N = {n} points, but this run's "
+            f"centerlines have N = {expected.n_points} ({expected.key}); use a dataset made "
+            f"with {expected.key}={expected.n_points}, or set {expected.key}={n}")
+    units = (meta.get("units") or {}).get("C") or meta.get("centerline_units")
+    if units is not None and units != expected.units:
+        where = "camera frames (pixels)" if expected.units == "px" else "the simulator (metres)"
+        raise DatasetError(
+            f"{path}: the dataset's centerlines are in {units}, but this run's come from "
+            f"{where}, in {expected.units}: a model fitted on them would encode the wrong "
+            "coordinates")
 
 
 def load_dataset_ref(ref: str, cache_dir: str | Path,
@@ -256,6 +421,8 @@ def read_model_dir(folder: str | Path) -> tuple[Path, dict]:
     model_file = folder / str(meta.get("model_file", ""))
     if not model_file.is_file():
         raise ArtifactError(f"{meta_path}: its model file {model_file.name!r} is missing")
+    if (folder / MANIFEST).is_file():  # a sealed folder: every file checked, meta.json too
+        verify(folder, "model folder")
     return model_file, meta
 
 
@@ -280,6 +447,89 @@ def model_path(ref: str, cache_dir: str | Path,
     folder = download(r.value, MODEL_DIR, cache_dir, uri)
     file, meta = read_model_dir(folder)
     return file, meta, r
+
+
+def _explicit_features_overrides(overrides: list[str]) -> list[str]:
+    """Config keys under ``features`` set on the command line: ``features`` (the group
+    choice) and ``features.K`` (a value), without the ``+`` / ``++`` / ``~`` prefixes."""
+    keys = []
+    for text in overrides or []:
+        key = str(text).split("=", 1)[0].lstrip("+~").strip()
+        if key == "features" or key.startswith("features."):
+            keys.append(key)
+    return keys
+
+
+def load_model_for_run(ctx: Any, ref: str, uri: str | None = None) -> tuple[Any, dict]:
+    """``task.fit.model`` for the run of ``ctx``: load it (checksum verified), check that it
+    fits the run, log and print its real config. Returns ``(features, info)`` as
+    :func:`load_model_ref`.
+
+    * N: the model's number of centerline points must be the run's
+      (:func:`expected_centerlines`), else ArtifactError naming both;
+    * the ``features`` group: a loaded model is used as it was trained, so a value the user
+      set on the command line (``features=pca``, ``features.p=2``) that differs from the
+      model's is refused (ArtifactError saying which). Values the user did not set (the group's
+      defaults) do not count: the model wins, and this is printed;
+    * the model's plugin name and config are logged as the run's ``features.*`` params (the
+      tracker leaves those out at the start of a run that names a model) and the run is
+      tagged ``rodexp.features_config = model``.
+    """
+    import dataclasses
+
+    features, info = load_model_ref(ref, ctx.cache_dir, uri)
+    name = str(getattr(features, "plugin_name", None) or info["meta"].get("plugin", "?"))
+    model_cfg = dataclasses.asdict(features.cfg) if dataclasses.is_dataclass(features.cfg) \
+        else dict(getattr(features.cfg, "__dict__", {}))
+    where = f"task.fit.model={ref} ({info['path']})"
+    exp = expected_centerlines(ctx.cfg)
+    n_model = getattr(features, "n_points_", None)
+    if exp.n_points is not None and n_model is not None and int(n_model) != exp.n_points:
+        raise ArtifactError(
+            f"{where}: the model was fitted on centerlines of N = {n_model} points, but this "
+            f"run's centerlines have N = {exp.n_points} ({exp.key}); use a model trained with "
+            f"{exp.key}={exp.n_points}, or set {exp.key}={n_model}")
+    group = ctx.cfg.get("features") or {}
+    clashes = []
+    for key in _explicit_features_overrides(getattr(ctx, "overrides", [])):
+        if key == "features":
+            if group.get("name") != name:
+                clashes.append(f"features={group.get('name')} (the model is {name})")
+            continue
+        sub = key.split(".", 1)[1].split(".")[0]
+        wanted = group.get(sub)
+        if sub == "name":
+            if wanted != name:
+                clashes.append(f"features.name={wanted} (the model is {name})")
+        elif sub not in model_cfg:
+            clashes.append(f"features.{sub}={wanted} (a {name} model has no {sub!r})")
+        elif _plain_value(wanted) != _plain_value(model_cfg[sub]):
+            clashes.append(f"features.{sub}={_plain_value(wanted)} (the model has "
+                           f"{sub} = {_plain_value(model_cfg[sub])})")
+    if clashes:
+        raise ArtifactError(
+            f"{where} is a {name} model with p = {features.p}, trained with its own config, "
+            f"but this run sets {'; '.join(clashes)}. A loaded model runs as it was trained: "
+            "drop those features overrides, or train a model with them "
+            f"(rodexp task=train_features features={name} ...)")
+    params = {"features.name": name}
+    params.update({f"features.{k}": (json.dumps(v) if isinstance(v, (list, dict)) else str(v))
+                   for k, v in model_cfg.items()})
+    tracker = getattr(ctx, "tracker", None)
+    if tracker is not None:
+        tracker.log_params(params)
+        tracker.set_tags({"rodexp.features_config": "model", "rodexp.features_model": ref})
+    print(f"[rodexp] features: using the model {ref} as it was trained: {name}, p = "
+          f"{features.p}, N = {n_model}; its config, not the features group, is logged as "
+          "the features.* params", flush=True)
+    return features, info
+
+
+def _plain_value(v: Any) -> Any:
+    from rodexp import registry
+
+    v = registry._plain(v)
+    return list(v) if isinstance(v, tuple) else v
 
 
 def load_model_ref(ref: str, cache_dir: str | Path, uri: str | None = None) -> tuple[Any, dict]:

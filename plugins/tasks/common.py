@@ -159,7 +159,8 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
 
     uri = tracking.tracking_uri(Path(ctx.output_root))
     if fit.model:
-        features, minfo = artifacts.load_model_ref(fit.model, ctx.cache_dir, uri)
+        # [issue 19, integrity] checks N and the features overrides, logs the model's config
+        features, minfo = artifacts.load_model_for_run(ctx, fit.model, uri)
         source = "file" if minfo["source"] == "path" else "run"
         info = {"features_source": source, "model_path": minfo["path"]}
         if minfo["run_id"]:
@@ -167,11 +168,14 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
         return features, info
     features = ctx.create("features")
     cls = type(features)
-    sha = artifacts.dataset_checksum(fit.dataset, ctx.cache_dir, uri) if fit.dataset else None
+    sha = artifacts.dataset_checksum(  # [issue 19] refuses a dataset of another N / units
+        fit.dataset, ctx.cache_dir, uri, expected=artifacts.expected_centerlines(ctx.cfg),
+    ) if fit.dataset else None
     key = _cache_key(ctx.cfg, fit, sha)
     cache = Path(ctx.cache_dir) / "features" / key
     meta_path = cache / "meta.json"
-    if meta_path.exists():
+    # [issue 19, integrity] a cache entry whose SHA256SUMS does not match is discarded, refitted
+    if meta_path.exists() and artifacts.verify_or_discard(cache):
         meta = json.loads(meta_path.read_text())
         return cls.load(cache / meta["model_file"]), {"features_source": "cache", "key": key}
     t0 = time.perf_counter()
@@ -202,6 +206,7 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
         json.dumps({"model_file": model_path.name, "key": key, "n": len(C),
                     "features": _plain_cfg(ctx.cfg.features), **data_meta})
     )
+    artifacts.write_checked(tmp)  # [issue 19, integrity] seal the entry before publishing
     _publish(tmp, cache)
     info = {"features_source": "fitted", "key": key, "gen_s": gen_s, "fit_s": fit_s}
     return features, info

@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from rodexp.interfaces import RodexpError
+
 __all__ = ["FORMAT", "FORMAT_VERSION", "DatasetError", "arrays_sha256", "save_dataset",
            "load_dataset"]
 
@@ -29,7 +31,7 @@ FORMAT_VERSION = 1
 _ARRAYS = ("C", "R", "ends")
 
 
-class DatasetError(ValueError):
+class DatasetError(RodexpError, ValueError):
     """A dataset file that is missing, of another format or version, or corrupted."""
 
 
@@ -84,7 +86,8 @@ def save_dataset(
             "q": int(R.shape[1]),
             "shapes": {k: list(v.shape) for k, v in arrays.items()},
             "dtype": "float64",
-            "units": {"C": "m", "R": "m / rad per dof_names", "ends": "m, m, rad"},
+            "units": {"C": str(full.get("centerline_units", "m")),
+                      "R": "m / rad per dof_names", "ends": "m, m, rad"},
             "sha256": arrays_sha256(arrays),
             "npz_file": npz_path.name,
         }
@@ -105,6 +108,31 @@ def _json_default(obj: Any) -> Any:
     return str(obj)
 
 
+def _npz_problem(path: Path) -> str | None:
+    """Why ``path`` is not a readable ``.npz`` (empty, text, truncated, not a zip), or None."""
+    import zipfile
+
+    size = path.stat().st_size
+    if size == 0:
+        return "the file is empty (0 bytes)"
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if head != b"PK\x03\x04":
+        try:
+            text = path.read_bytes()[:200].decode("utf-8")
+            return f"a text file, not a NumPy .npz archive (it starts {text[:40]!r})"
+        except UnicodeDecodeError:
+            return f"not a NumPy .npz archive (no zip header; {size} bytes)"
+    try:
+        with zipfile.ZipFile(path) as z:
+            bad = z.testzip()
+    except zipfile.BadZipFile:
+        return f"a truncated or damaged .npz archive ({size} bytes)"
+    if bad is not None:
+        return f"a damaged .npz archive (CRC error in {bad})"
+    return None
+
+
 def load_dataset(path: str | Path, verify: bool = True) -> tuple[np.ndarray, np.ndarray, dict]:
     """Load ``(C, R, meta)`` from ``<stem>.npz`` / ``<stem>.json`` (either path, or the stem).
 
@@ -113,13 +141,21 @@ def load_dataset(path: str | Path, verify: bool = True) -> tuple[np.ndarray, np.
     or version differs, shapes disagree with the metadata, or (``verify``) the checksum fails.
     """
     npz_path, json_path = _paths(path)
-    for p in (npz_path, json_path):
-        if not p.is_file():
-            raise DatasetError(f"dataset file not found: {p}")
+    if not npz_path.is_file():
+        raise DatasetError(f"dataset file not found: {npz_path}"
+                           + (" (it is a folder)" if npz_path.is_dir() else ""))
+    if not json_path.is_file():
+        problem = _npz_problem(npz_path)
+        raise DatasetError(
+            f"{npz_path}: " + (f"not a usable dataset: {problem}; also, " if problem else "")
+            + f"its metadata file {json_path.name} (written beside it by generate) is missing: "
+            "without it the dataset cannot be verified or used")
     try:
         meta = json.loads(json_path.read_text())
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise DatasetError(f"{json_path}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{json_path}: not a dataset metadata file (a JSON object)")
     if meta.get("format") != FORMAT:
         raise DatasetError(
             f"{json_path}: format {meta.get('format')!r} is not {FORMAT!r}"
@@ -134,7 +170,10 @@ def load_dataset(path: str | Path, verify: bool = True) -> tuple[np.ndarray, np.
         with np.load(npz_path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in _ARRAYS if k in z.files}
     except Exception as exc:  # noqa: BLE001 - any read failure is a corrupted file
-        raise DatasetError(f"{npz_path}: cannot be read ({type(exc).__name__}: {exc})") from None
+        raise DatasetError(
+            f"{npz_path}: cannot be read: {_npz_problem(npz_path) or 'corrupted'} "
+            f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+        ) from None
     for k in ("C", "R"):
         if k not in arrays:
             raise DatasetError(f"{npz_path}: array {k!r} missing")
