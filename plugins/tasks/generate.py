@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from rodexp.interfaces import InfeasibleCommandError, Plugin
+from rodexp.interfaces import InfeasibleCommandError, Plugin, RodexpError
 from rodexp.plugins.backends.sim.dataset import load_dataset, save_dataset
 
 __all__ = ["GenerateTask", "load_dataset", "generate_shapes"]
@@ -51,6 +51,33 @@ class GenerateConfig:
             raise ValueError("step_m and step_rad must be > 0")
 
 
+class GenerateError(RodexpError, ValueError):
+    """A backend that cannot make a ``generate`` dataset."""
+
+
+def check_backend(cfg: Any) -> None:
+    """Refuse, before anything moves, a backend whose observations carry no centerline: the
+    dataset format holds the simulator's centerlines in metres (C (M, N, 2)), which only a
+    backend that knows the rod's shape delivers (``sim`` with ``observation=centerline``).
+    A camera backend (``ur5``) has frames to extract pixel centerlines from instead: its
+    dataset is collected with :func:`rodexp.plugins.backends.ur5.procedures.collect_dataset`."""
+    from rodexp import registry
+
+    node = cfg.get("backend") or {}
+    name = node.get("name")
+    try:
+        cls = registry.get_class("backend", name) if name else None
+    except registry.RegistryError:
+        return
+    if cls is not None and getattr(cls, "observes_images", False):
+        raise GenerateError(
+            f"task 'generate' makes simulated datasets (centerlines in metres from the rod "
+            f"model) and needs backend=sim; backend={name} observes the rod only through a "
+            "camera. Collect a camera dataset (pixel centerlines, usable as "
+            "task.fit.dataset) with rodexp.plugins.backends.ur5.procedures.collect_dataset, "
+            "or run task=generate backend=sim")
+
+
 def generate_shapes(
     backend: Any,
     n_samples: int,
@@ -64,6 +91,11 @@ def generate_shapes(
     from tqdm import tqdm
 
     obs = backend.reset()
+    if obs.centerline is None:
+        raise GenerateError(
+            f"generate_shapes needs observations with a centerline (the simulator); "
+            f"{type(backend).__name__} returned none (a camera backend: collect a dataset "
+            "with rodexp.plugins.backends.ur5.procedures.collect_dataset)")
     q = backend.q
     is_ang = np.asarray(backend.dof_is_angular, dtype=bool)
     limits = np.where(is_ang, step_rad, step_m)
@@ -119,9 +151,10 @@ class GenerateTask(Plugin):
     def run(self, ctx: Any) -> dict[str, float]:
         cfg = self.cfg
         seed = cfg.seed if cfg.seed is not None else int(getattr(ctx, "seed", 0) or 0)
+        check_backend(ctx.cfg)
         backend = ctx.create("backend")
         if not hasattr(backend, "sample_r"):
-            raise TypeError(
+            raise GenerateError(
                 f"task 'generate' needs a backend with sample_r (the simulator), got "
                 f"{type(backend).__name__}"
             )

@@ -68,14 +68,51 @@ class CameraConfig:
     seed: int = 0
 
     def validate(self) -> None:
+        """Refuse values no camera can have (ValueError naming the key and what is allowed)."""
         if self.width < 16 or self.height < 16:
             raise ValueError(f"image size {self.width}x{self.height} too small (>= 16 px)")
-        if self.focal_px <= 0:
+        if self.width > 8192 or self.height > 8192:
+            raise ValueError(f"image size {self.width}x{self.height} too large (<= 8192 px a "
+                             "side; one frame is rendered and searched per control step)")
+        if not _finite(self.focal_px) or self.focal_px <= 0:
             raise ValueError(f"focal_px must be > 0, got {self.focal_px}")
-        if len(self.position_m) != 3 or self.position_m[2] <= 0:
-            raise ValueError(f"position_m must be [x, y, z > 0], got {self.position_m}")
+        if len(self.position_m) != 3 or not all(map(_finite, self.position_m)) \
+                or self.position_m[2] <= 0:
+            raise ValueError(f"position_m must be [x, y, z > 0] (metres, camera above the rod's "
+                             f"plane), got {self.position_m}")
+        if not _finite(self.tilt_rad) or abs(self.tilt_rad) >= math.pi / 2:
+            raise ValueError(f"tilt_rad must be in (-pi/2, pi/2) (the camera must look at the "
+                             f"plane), got {self.tilt_rad}")
+        for key in ("rod_thickness_m", "marker_radius_m"):
+            if not _finite(getattr(self, key)) or getattr(self, key) <= 0:
+                raise ValueError(f"{key} must be > 0 (metres), got {getattr(self, key)}")
+        for key, hi in (("noise_sigma", 255.0), ("blur_sigma_px", 100.0), ("marker_gap_m", 1.0)):
+            v = getattr(self, key)
+            if not _finite(v) or not 0.0 <= v <= hi:
+                raise ValueError(f"{key} must be in [0, {hi:g}], got {v}")
+        if not _finite(self.gain) or not 0.0 < self.gain <= 10.0:
+            raise ValueError(f"gain must be in (0, 10] (a brightness factor), got {self.gain}")
+        if not _finite(self.offset) or abs(self.offset) > 255:
+            raise ValueError(f"offset must be in [-255, 255] grey levels, got {self.offset}")
+        if not _finite(self.light_gradient) or abs(self.light_gradient) > 2.0:
+            raise ValueError(f"light_gradient must be in [-2, 2] (the relative brightness "
+                             f"change across the frame), got {self.light_gradient}")
+        if self.clutter < 0:
+            raise ValueError(f"clutter must be >= 0 (a number of blobs / lines), got "
+                             f"{self.clutter}")
         if not 0.0 <= self.occlusion < 1.0:
             raise ValueError(f"occlusion must be in [0, 1), got {self.occlusion}")
+        for key in ("rod_bgr", "background_bgr", "marker_bgr", "occluder_bgr"):
+            v = list(getattr(self, key))
+            if len(v) != 3 or not all(isinstance(x, int) and 0 <= x <= 255 for x in v):
+                raise ValueError(f"{key} must be three integers [b, g, r] in 0..255, got {v}")
+
+
+def _finite(x: Any) -> bool:
+    try:
+        return math.isfinite(float(x))
+    except (TypeError, ValueError):
+        return False
 
 
 def _rotation(tilt_rad: float) -> np.ndarray:

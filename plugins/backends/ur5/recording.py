@@ -23,7 +23,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Recorder", "ReplayLog"]
+from rodexp.interfaces import RodexpError
+
+__all__ = ["Recorder", "ReplayLog", "RecordingError", "TornRecordingWarning", "read_log"]
 
 
 def _plain(v: Any) -> Any:
@@ -49,7 +51,11 @@ class Recorder:
         self.path.mkdir(parents=True, exist_ok=True)
         self.frames = frames
         self.fps = float(fps)
-        self._log = open(self.path / "log.jsonl", "a", buffering=1)  # noqa: SIM115
+        log = self.path / "log.jsonl"
+        torn = log.is_file() and log.stat().st_size > 0 and not log.read_bytes().endswith(b"\n")
+        self._log = open(log, "a", buffering=1)  # noqa: SIM115
+        if torn:  # a crashed recording's cut-off line stays a line of its own
+            self._log.write("\n")
         self._video: Any = None
         self.n_frames = 0
         if self.frames == "png":
@@ -90,17 +96,61 @@ class Recorder:
             self._log.close()
 
 
+class RecordingError(RodexpError, FileNotFoundError):
+    """A recording folder that is missing or damaged (named with the file and line)."""
+
+
+class TornRecordingWarning(UserWarning):
+    """The last line of a ``log.jsonl`` was cut off (a recording that ended in a crash)."""
+
+
+def read_log(path: str | Path) -> list[dict[str, Any]]:
+    """The entries of a ``log.jsonl``. A torn LAST line (what a crash while writing leaves)
+    is skipped with a :class:`TornRecordingWarning`; a bad line anywhere else means a damaged
+    file: RecordingError naming the file and the line."""
+    import warnings
+
+    path = Path(path)
+    lines = path.read_text(errors="replace").split("\n")
+    while lines and not lines[-1].strip():
+        lines.pop()
+    entries = []
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            entry = json.loads(line)
+            if not isinstance(entry, dict):
+                raise ValueError("not a JSON object")
+        except ValueError as exc:
+            if n == len(lines):
+                warnings.warn(
+                    f"{path}: the last line ({n}) is incomplete ({len(line)} characters, "
+                    f"{exc}): the recording ended while it was written; replaying the "
+                    f"{len(entries)} complete entries", TornRecordingWarning, stacklevel=3)
+                break
+            raise RecordingError(f"{path}: line {n} of {len(lines)} is not a JSON object "
+                                 f"({exc}); the file is damaged") from None
+        entries.append(entry)
+    return entries
+
+
 class ReplayLog:
     """A recording read back: ``entries`` (dicts), ``frame(entry)`` the BGR frame."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
+        if not self.path.is_dir():
+            raise RecordingError(f"no recording folder {self.path} (no such folder)")
         log = self.path / "log.jsonl"
         if not log.is_file():
-            raise FileNotFoundError(f"no recording in {self.path} (log.jsonl missing)")
-        self.entries = [json.loads(line) for line in log.read_text().splitlines() if line]
+            raise RecordingError(f"no recording in {self.path} (log.jsonl missing)")
+        self.entries = read_log(log)
         meta = self.path / "meta.json"
-        self.meta = json.loads(meta.read_text()) if meta.is_file() else {}
+        try:
+            self.meta = json.loads(meta.read_text()) if meta.is_file() else {}
+        except json.JSONDecodeError as exc:
+            raise RecordingError(f"{meta}: not valid JSON ({exc})") from None
         self._video: Any = None
         self._video_pos = 0
 
