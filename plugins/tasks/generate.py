@@ -151,7 +151,7 @@ class GenerateTask(Plugin):
     def run(self, ctx: Any) -> dict[str, float]:
         cfg = self.cfg
         seed = cfg.seed if cfg.seed is not None else int(getattr(ctx, "seed", 0) or 0)
-        check_backend(ctx.cfg)
+        check_backend(getattr(ctx, "cfg", None) or {})
         backend = ctx.create("backend")
         if not hasattr(backend, "sample_r"):
             raise GenerateError(
