@@ -310,9 +310,28 @@ def _list(argv: list[str]) -> int:
     return 0
 
 
+def _fast_exit(code: int) -> None:
+    """End the process now, after the run was closed (its record written, MLflow flushed
+    within its budget): flush the log handlers and stdio, then ``os._exit``. Tearing down an
+    interpreter that loaded torch, OpenCV and MLflow takes a second or more, which an
+    interrupted run should not wait for."""
+    import logging
+
+    try:
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+    finally:
+        os._exit(code)
+
+
 def main(argv: list[str] | None = None) -> Any:
+    """The ``rodexp`` command (``argv`` None: ``sys.argv``). After Ctrl-C the command exits
+    with status 130 at once (``os._exit``, see :func:`_fast_exit`); called with ``argv`` from
+    Python it raises ``SystemExit(130)`` instead."""
     import hydra
 
+    from_command_line = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in ("--list", "list"):
         return _list(argv[1:])
@@ -341,6 +360,8 @@ def main(argv: list[str] | None = None) -> Any:
         if _full_error():
             raise
         print("[rodexp] interrupted", file=sys.stderr, flush=True)
+        if from_command_line:
+            _fast_exit(130)
         raise SystemExit(130) from None
     if tracking.LAST_SWEEP.get("n_failed"):
         raise SystemExit(1)  # a multirun with failed jobs (all jobs ran; see the parent run)

@@ -355,6 +355,10 @@ class _Uploader:
             elif was_empty:
                 self._cv.notify()  # start the flush_every_s clock
 
+    def backlog(self) -> int:
+        with self._cv:
+            return len(self._queue) + len(self._inflight)
+
     def idle(self) -> bool:
         with self._cv:
             return not self._queue and not self._inflight
@@ -658,9 +662,15 @@ class Tracker:
         up = self._uploader
         up.put([("terminate", status)], urgent=True)
         t0 = time.monotonic()
+        told = False
         try:
             while not up.idle():
                 now = time.monotonic()
+                if not told and now - t0 >= 3.0 and status != "KILLED":
+                    told = True
+                    print(f"[rodexp] sending {up.backlog()} record(s) to MLflow at {self.uri} "
+                          "(Ctrl-C leaves them for rodexp --recover)", file=sys.stderr,
+                          flush=True)
                 if status == "KILLED" and now - t0 >= interrupt_flush_s:
                     break
                 if up.down_since is not None and now - max(t0, up.down_since) >= final_flush_s:
