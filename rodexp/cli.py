@@ -317,7 +317,10 @@ def _fast_exit(code: int) -> None:
     interrupted run should not wait for."""
     import logging
 
+    from rodexp import tracking
+
     try:
+        tracking.close_open_parents(timeout_s=1.0)  # a sweep's parent: not left RUNNING
         logging.shutdown()
         sys.stdout.flush()
         sys.stderr.flush()

@@ -101,6 +101,8 @@ TAG_KIND = "rodexp.run_kind"
 TAG_SWEEP_ID = "rodexp.sweep_id"
 # the outcome of the last multirun of this process (read by rodexp.cli.main for the exit code)
 LAST_SWEEP: dict[str, Any] = {}
+# sweep parents opened by this process and not closed yet: (tracking URI, run id)
+OPEN_PARENTS: list[tuple[str, str]] = []
 
 #: MLflow's HTTP settings rodexp uses unless they are set in the environment: one request
 #: gives up after about 3 attempts x 20 s (a dead server: about 3 s), not after 4 minutes
@@ -793,6 +795,15 @@ def _close_parent_if_open(uri: str, run_id: str, timeout_s: float = 5.0) -> None
     t.join(timeout_s)
 
 
+def close_open_parents(timeout_s: float = 1.0) -> None:
+    """Close (FAILED) the sweep parents this process opened and did not close, within
+    ``timeout_s`` in all (the fast exit after Ctrl-C, which skips ``atexit``)."""
+    t0 = time.monotonic()
+    for uri, run_id in list(OPEN_PARENTS):
+        _close_parent_if_open(uri, run_id, max(0.05, timeout_s - (time.monotonic() - t0)))
+    OPEN_PARENTS.clear()
+
+
 def _experiment_name(cfg: Any) -> str:
     try:
         return str(cfg.task.name)
@@ -852,6 +863,7 @@ class SweepCallback(_callback_base()):  # type: ignore[misc]
         LAST_SWEEP.clear()
         LAST_SWEEP.update({"parent_run_id": run_id, "n_failed": None})
         atexit.register(_close_parent_if_open, uri, run_id)
+        OPEN_PARENTS.append((uri, run_id))
         print(f"[rodexp] sweep {sweep_dir} -> MLflow parent run {run.info.run_id}", flush=True)
 
     def on_multirun_end(self, config: Any, **kwargs: Any) -> None:
@@ -880,6 +892,7 @@ class SweepCallback(_callback_base()):  # type: ignore[misc]
             self._summarize(config, client, parent, sweep_dir, children)
         finally:
             client.set_terminated(parent, "FINISHED" if n_failed == 0 else "FAILED")
+            OPEN_PARENTS[:] = [p for p in OPEN_PARENTS if p[1] != parent]
 
     @staticmethod
     def _summarize(config, client, parent, sweep_dir, children) -> None:
