@@ -1,0 +1,79 @@
+"""REPRODUCIBILITY across machines (issue 19): every run records what it ran on, and
+scripts/install rebuilds an environment from a committed constraints file."""
+
+import platform
+import subprocess
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+from mlflow.tracking import MlflowClient
+
+from rodexp import environment, tracking
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _pins(path: Path) -> dict[str, str]:
+    pins = {}
+    for line in path.read_text().splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            name, sep, version = line.partition("==")
+            assert sep and name and version and "+" not in version, line
+            pins[name] = version
+    return pins
+
+
+def test_every_run_records_its_environment(outputs, tmp_path):
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.create({"task": {"name": "unit"}, "paths": {"output_root": str(outputs)}})
+    tr = tracking.start_run(cfg, tmp_path / "run", None)
+    tr.terminate("FINISHED")
+    client = MlflowClient(tracking.tracking_uri(outputs))
+    run = client.get_run(tr.run_id)
+    arts = {a.path for a in client.list_artifacts(tr.run_id, "environment")}
+    assert {"environment/requirements.txt", "environment/environment.json"} <= arts
+    tag = run.data.tags["rodexp.versions"]
+    assert f"python={platform.python_version()}" in tag
+    assert f"numpy={np.__version__}" in tag and "mlflow=" in tag and "torch=" in tag
+    pins = _pins(tmp_path / "run" / "environment" / "requirements.txt")
+    assert pins["numpy"] == np.__version__ and "rodexp" not in pins
+    assert pins["torch"] == environment.public_version(metadata.version("torch"))
+
+
+def test_constraints_file_pins_what_scripts_install_installed():
+    """scripts/install uses constraints.txt: the environment the tests run in has exactly
+    its versions (a fresh clone on another day resolves the same)."""
+    pins = _pins(ROOT / "constraints.txt")
+    assert pins["torch"] == "2.13.0"
+    for name in environment.KEY_PACKAGES:
+        if name == "rodexp":
+            assert name not in pins
+            continue
+        assert name in pins, name
+        assert environment.public_version(metadata.version(name)) == pins[name], name
+    text = (ROOT / "scripts" / "install").read_text()
+    assert '-c "$CONSTRAINTS"' in text and 'pip install "${PIP_FLAGS[@]}" "torch==2.13.0"' \
+        in text
+
+
+def test_install_script_arguments():
+    out = subprocess.run(["bash", str(ROOT / "scripts" / "install"), "--help"],
+                         capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0 and "--constraints FILE" in out.stdout
+    assert "--refresh-constraints" in out.stdout
+    bad = subprocess.run(["bash", str(ROOT / "scripts" / "install"), "--frobnicate"],
+                         capture_output=True, text=True, timeout=30)
+    assert bad.returncode == 2 and "unknown argument --frobnicate" in bad.stderr
+
+
+def test_requirements_text_is_a_constraints_file():
+    text = environment.requirements_text({"torch": "2.13.0+cpu", "numpy": "2.4.6",
+                                          "rodexp": "0.1.0"})
+    assert text == "torch==2.13.0\nnumpy==2.4.6\n"
+    tag = environment.versions_tag({"numpy": "2.4.6", "torch": "2.13.0+cpu"},
+                                   [{"user_api": "blas", "internal_api": "openblas",
+                                     "version": "0.3.30", "architecture": "Haswell"}])
+    assert tag.endswith("numpy=2.4.6 torch=2.13.0+cpu blas=openblas-0.3.30-Haswell")
