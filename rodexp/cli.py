@@ -225,7 +225,8 @@ def run(cfg: Any) -> dict[str, float]:
             raise failure
         import traceback
 
-        traceback.print_exception(failure, file=sys.stderr)
+        if not isinstance(failure, USER_ERRORS) or _full_error():
+            traceback.print_exception(failure, file=sys.stderr)
         print(f"[rodexp] job #{hc.job.num} FAILED ({type(failure).__name__}: {failure}); "
               "the other jobs go on", file=sys.stderr, flush=True)
         return {"status": "FAILED", "error": f"{type(failure).__name__}: {failure}"}

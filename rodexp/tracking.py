@@ -357,6 +357,10 @@ class _Uploader:
             elif was_empty:
                 self._cv.notify()  # start the flush_every_s clock
 
+    @property
+    def stopped(self) -> bool:
+        return self._stop
+
     def backlog(self) -> int:
         with self._cv:
             return len(self._queue) + len(self._inflight)
@@ -631,14 +635,15 @@ class Tracker:
     # -- progress ------------------------------------------------------------------------
     def _progress(self, every: float) -> None:
         last_seen = -1
-        while not self._done.wait(every):
+        while not self._done.wait(every) and not self._uploader.stopped:
             elapsed = time.monotonic() - self._t0
             label = f"[rodexp] {self.name or 'run'}: {elapsed:.0f} s"
+            where = _where_main_thread_is()
+            where = f"; in {where}" if where != "?" else ""
             if self._last_step is None:
-                text = f"{label}, no step logged yet; in {_where_main_thread_is()}"
+                text = f"{label}, no step logged yet{where}"
             elif self._n_steps == last_seen:
-                text = f"{label}, step {self._last_step[0]} (no new step); in " \
-                       f"{_where_main_thread_is()}"
+                text = f"{label}, step {self._last_step[0]} (no new step){where}"
             else:
                 step, T3 = self._last_step
                 rate = (self._n_steps - max(last_seen, 0)) / every

@@ -216,27 +216,31 @@ def test_dead_server_does_not_stall_the_loop_and_sigint_ends_the_run(
     server.start()
     env = dict(os.environ, RODEXP_OUTPUT_DIR=str(outputs), MLFLOW_TRACKING_URI=server.url)
     env.pop("HYDRA_FULL_ERROR", None)
+    # the camera loop (about 60 steps/s here): few enough steps that --recover below is
+    # quick; scripts/bench_tracking measures the rates of the fast direct loop
     proc = subprocess.Popen(
         [sys.executable, "-m", "rodexp", "features=pca", "task.fit.samples=300",
-         "task.max_steps=200000", "task.tol_rel=1e-30", "task.plots=false"],
+         "backend.observation=image", "centerline=som", "task.max_steps=200000",
+         "task.tol_px=1e-30", "task.max_estimator_resets=100000", "task.max_bad_frames=1000",
+         "task.plots=false"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
         cwd=str(outputs.parent))
     try:
         run_dir = _read_run_dir(proc)
         t0 = time.monotonic()
-        while _steps(run_dir) < 300:
+        while _steps(run_dir) < 60:
             assert proc.poll() is None and time.monotonic() - t0 < 120
             time.sleep(0.1)
-        time.sleep(3)  # a few batches reach the live server
+        time.sleep(1)  # a batch or two reaches the live server
         t_kill = time.time()
         server.kill()
         n_at_kill = _steps(run_dir)
-        time.sleep(6)
+        time.sleep(3)  # (the fewer steps, the faster the --recover below)
         n_after = _steps(run_dir)
         t_int = time.time()
         live, dead = _rate(run_dir, 0, t_kill), _rate(run_dir, t_kill + 0.5, t_int)
         print(f"step rate: live server {live:.0f} steps/s, dead server {dead:.0f} steps/s")
-        assert n_after > n_at_kill + 50, (n_at_kill, n_after)  # the loop goes on
+        assert n_after > n_at_kill + 30, (n_at_kill, n_after)  # the loop goes on
         t_sig = time.monotonic()
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=60)
@@ -247,7 +251,7 @@ def test_dead_server_does_not_stall_the_loop_and_sigint_ends_the_run(
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert took < 15, took  # generous here; the figure (about 1.5 s) is in the report
+    assert took < 15, took  # generous here; scripts/bench_tracking measures it (about 1.1 s)
     assert proc.returncode == 130, err[-2000:]
     assert "--recover" in err and "interrupted" in err
     pending = (run_dir / tracking.PENDING_FILE).read_text()
