@@ -185,8 +185,8 @@ def check_store(uri: str, timeout_s: float = CHECK_TIMEOUT_S) -> None:
       database, a path through a regular file all fail here, not after minutes in MLflow);
     * other stores (``file:``, ``postgresql://``, ``databricks``): not checked.
     """
-    hint = ("set MLFLOW_TRACKING_URI to a store you can reach and write (or unset it for the "
-            "local SQLite store under outputs/)")
+    hint = ("set MLFLOW_TRACKING_URI to a store you can reach and write, or unset it for the "
+            "local SQLite store under outputs/")
     if uri.startswith(("http://", "https://")):
         import urllib.error
         import urllib.request
@@ -200,14 +200,19 @@ def check_store(uri: str, timeout_s: float = CHECK_TIMEOUT_S) -> None:
         except (OSError, ValueError) as exc:
             reason = getattr(exc, "reason", exc)
             raise TrackingStoreError(
-                f"MLflow tracking server {uri} does not answer ({url}: {reason}); is it "
-                f"running? {hint}") from None
+                f"MLflow tracking server {uri} does not answer ({url}: {reason}): is it "
+                f"running? Or {hint}") from None
     path = _sqlite_path(uri)
     if path is None:
         return
     db = Path(path)
     import sqlite3
 
+    blocker = next((p for p in [db.parent, *db.parent.parents] if p.exists()), None)
+    if blocker is not None and not blocker.is_dir():
+        where = (f"the database's folder {blocker} is a file" if blocker == db.parent else
+                 f"{blocker} is a file, so the database's folder {db.parent} cannot be made")
+        raise TrackingStoreError(f"MLflow tracking store {uri}: {where}; {hint}")
     try:
         db.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
