@@ -506,7 +506,9 @@ def _where_main_thread_is() -> str:
             names.append(frame.f_code.co_qualname)
         frame = frame.f_back
     names.reverse()
-    return " > ".join(names[-6:]) if names else "?"
+    if len(names) > 6:  # the task's own steps and the innermost calls
+        names = [*names[:2], "...", *names[-3:]]
+    return " > ".join(names) if names else "?"
 
 
 class Tracker:
