@@ -578,11 +578,16 @@ class Tracker:
             self._last_step = (int(step), record.get("T3") if "T3" in record else None)
 
     def flush(self, timeout_s: float | None = None) -> bool:
-        """Wait until MLflow has every queued record (at most ``timeout_s``); True if it has."""
-        self._uploader.wake()
+        """Wait until MLflow has every queued record: at most ``timeout_s``, and at most
+        ``FINAL_FLUSH_S`` once the store stopped answering. True if it has them all."""
+        up = self._uploader
+        up.wake()
         t0 = time.monotonic()
-        while not self._uploader.idle():
-            if timeout_s is not None and time.monotonic() - t0 >= timeout_s:
+        while not up.idle():
+            now = time.monotonic()
+            if timeout_s is not None and now - t0 >= timeout_s:
+                return False
+            if up.down_since is not None and now - max(t0, up.down_since) >= FINAL_FLUSH_S:
                 return False
             time.sleep(0.01)
         return True
