@@ -335,7 +335,8 @@ class _Uploader:
         self._inflight: list = []
         self._cv = threading.Condition()
         self._n_metrics = 0
-        self._urgent = False
+        self._urgent = False  # send now (a full batch, a non-metric record)
+        self._wakeup = False  # send now even if the store did not answer last time
         self._stop = False
         self._last_send = time.monotonic()
         self.down_since: float | None = None  # set while the store does not answer
@@ -358,6 +359,7 @@ class _Uploader:
             if urgent or self._n_metrics >= self.flush_every_n or any(
                     r[0] != "metric" for r in records):
                 self._urgent = True
+                self._wakeup = self._wakeup or urgent  # only this cuts a backoff short
                 self._cv.notify()
             elif was_empty:
                 self._cv.notify()  # start the flush_every_s clock
@@ -375,8 +377,9 @@ class _Uploader:
             return not self._queue and not self._inflight
 
     def wake(self) -> None:
+        """Send now, also during a backoff (flush, terminate)."""
         with self._cv:
-            self._urgent = True
+            self._urgent = self._wakeup = True
             self._cv.notify()
 
     def stop(self) -> list:
@@ -397,14 +400,14 @@ class _Uploader:
                     self._cv.wait(timeout=self.flush_every_s if self._queue else None)
                 if self._stop:
                     return
-                self._urgent = False
+                self._urgent = self._wakeup = False
             if self._drain():
                 backoff = 1.0
                 continue
             with self._cv:  # the store did not answer: wait, but wake up for terminate
-                if not self._stop and not self._urgent:
+                if not self._stop and not self._wakeup:
                     self._cv.wait(timeout=backoff)
-                self._urgent = False
+                self._urgent = self._wakeup = False
             backoff = min(2 * backoff, MAX_BACKOFF_S)
 
     def _take(self) -> list:
