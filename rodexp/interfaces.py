@@ -80,16 +80,58 @@ class Plugin:
 
 
 @dataclass
-class StepConstraints:
-    """The limits on the next increment u (q,) at the current pose r, linearised:
-    ``lower <= u <= upper`` and ``A u <= b`` (one row per limit, named in ``names``).
+class DistanceLimit:
+    """``r_min <= |d + M u| <= r_max``: a distance that a step u (q,) changes, such as the
+    distance between the two grippers (never overstretch the rod, never collide).
 
-    ``lower``/``upper`` come from the workspace box and the angle range (exact: they are
-    linear); the rows from limits that are not (the end distance: never overstretch the rod,
-    never let the grippers collide), written as inner approximations that hold for every
-    increment within ``max_step`` (q,) per DOF, the step limits they were built for. The
-    current pose is feasible when ``lower <= 0 <= upper`` and ``b >= 0``; then every
-    feasible u stays feasible when scaled down (the set is convex and contains 0).
+    M: (2, q) how u changes the vector d: (2,) between the two points. Not linear in u: a
+    solver uses :meth:`rows` (a linear inner approximation for steps whose change ``M u`` is
+    at most ``t`` long) and checks the exact limit with :meth:`violation`.
+    """
+
+    M: np.ndarray
+    d: np.ndarray
+    r_max: float
+    r_min: float = 0.0
+    name: str = "distance"
+
+    @property
+    def dist(self) -> float:
+        return float(np.hypot(self.d[0], self.d[1]))
+
+    def rows(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(A (k, q), b (k,)) with A u <= b implying the limit for every u with |M u| <= t:
+        ``n^T M u <= sqrt(r_max^2 - t^2) - |d|`` (the change along n = d / |d| that keeps
+        the far side of the disk, whatever the change across) and, with ``r_min > 0``,
+        ``-n^T M u <= |d| - r_min`` (|d + M u| >= n^T (d + M u))."""
+        dist = self.dist
+        if dist == 0.0:
+            return np.zeros((0, self.M.shape[1])), np.zeros(0)
+        n = (self.d / dist) @ self.M
+        r_max = self.r_max * (1.0 - 1e-9)  # a hair inside: the step may end on the row
+        b_max = float(np.sqrt(max(r_max**2 - t * t, 0.0))) - dist
+        if self.r_min > 0.0:
+            return np.vstack([n, -n]), np.array([b_max, dist - self.r_min])
+        return n[None, :], np.array([b_max])
+
+    def violation(self, u: np.ndarray) -> float:
+        """How far ``u`` takes the distance outside [r_min, r_max] (0 inside)."""
+        e = self.d + self.M @ u
+        r = float(np.hypot(e[0], e[1]))
+        return max(r - self.r_max, self.r_min - r, 0.0)
+
+
+@dataclass
+class StepConstraints:
+    """The limits on the next increment u (q,) at the current pose r: ``lower <= u <= upper``
+    (the workspace box and the angle range, exact), ``A u <= b`` (further linear limits,
+    named in ``names``), and ``distances`` (:class:`DistanceLimit`: exact, not linear).
+    ``max_step`` (q,): the per-step limits of the loop that built them.
+
+    :meth:`linear` gives every limit as linear rows for a QP; the distance rows are inner
+    approximations valid for steps whose change of the distance vector is at most ``t``
+    (default: the largest that ``max_step`` allows), and :meth:`violation` is exact
+    (``rodexp.qp.solve_within`` checks every step it returns with it).
     """
 
     lower: np.ndarray
@@ -98,19 +140,40 @@ class StepConstraints:
     b: np.ndarray
     max_step: np.ndarray
     names: tuple[str, ...] = ()
+    distances: tuple[DistanceLimit, ...] = ()
+
+    def reach(self, lim: DistanceLimit) -> float:
+        """The largest change of ``lim``'s vector that one step within max_step makes."""
+        t = np.abs(lim.M) @ self.max_step
+        return float(np.hypot(t[0], t[1]))
+
+    def linear(self, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """All limits but the box as ``A u <= b``: the rows, then each distance's rows
+        for steps changing its vector by at most ``t`` (None: :meth:`reach`)."""
+        A, b = [self.A.reshape(-1, self.lower.size)], [self.b.reshape(-1)]
+        for lim in self.distances:
+            Ak, bk = lim.rows(self.reach(lim) if t is None else t)
+            A.append(Ak)
+            b.append(bk)
+        return np.concatenate(A, axis=0), np.concatenate(b)
 
     @property
     def zero_feasible(self) -> bool:
         """Whether u = 0 (staying put) keeps every limit."""
         return bool(np.all(self.lower <= 0.0) and np.all(self.upper >= 0.0)
-                    and np.all(self.b >= 0.0))
+                    and np.all(self.b >= 0.0)
+                    and all(lim.r_min <= lim.dist <= lim.r_max for lim in self.distances))
 
     def violation(self, u: np.ndarray) -> float:
-        """Largest violation of any limit by ``u`` (0 when feasible)."""
+        """Largest violation of any limit by ``u`` (0 when feasible); exact."""
         u = np.asarray(u, dtype=float)
-        parts = (self.lower - u, u - self.upper, self.A @ u - self.b) if self.A.size else (
-            self.lower - u, u - self.upper)
-        return max(float(np.concatenate(parts).max()), 0.0)
+        parts = [self.lower - u, u - self.upper]
+        if self.A.size:
+            parts.append(self.A @ u - self.b)
+        worst = max(float(np.concatenate(parts).max()), 0.0)
+        for lim in self.distances:
+            worst = max(worst, lim.violation(u))
+        return worst
 
     def binding(self, u: np.ndarray) -> tuple[str, ...]:
         """The limits that stop ``u``: within one step of the current pose (slack at most
@@ -127,6 +190,16 @@ class StepConstraints:
             reach = float(np.abs(self.A[k]) @ self.max_step)
             if self.A[k] @ u > 0 and self.b[k] <= reach:
                 out.append(self.names[k] if k < len(self.names) else f"row[{k}]")
+        for lim in self.distances:
+            dist = lim.dist
+            if dist == 0.0:
+                continue
+            along = float((lim.d / dist) @ (lim.M @ u))
+            reach = self.reach(lim)
+            if along > 0 and lim.r_max - dist <= reach:
+                out.append(f"{lim.name}_max")
+            elif along < 0 and dist - lim.r_min <= reach and lim.r_min > 0:
+                out.append(f"{lim.name}_min")
         return tuple(out)
 
 

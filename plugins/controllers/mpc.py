@@ -34,10 +34,12 @@ Limits (``constraints``):
   (0.47 against 0.63 success on 30 targets): far from the target the box-constrained
   minimiser of a linear model sits on a corner of the box, every DOF at its limit, and the
   linear model does not hold over such steps; the scaled Gauss-Newton direction does. The
-  scaled step stays feasible (the feasible set is convex and contains u = 0); only when the
-  current pose is already within one step of a limit and the scaled step would cross it is
-  the QP solved again with the per-step box among its constraints. When the limits leave no
-  feasible step (or the solver fails), the unconstrained step is projected onto them.
+  end distance is not linear in u: it enters as its tangent line at the current pose, and
+  where the scaled step curves past the limit the QP is solved again with a row that holds
+  for steps that long (``rodexp.qp.solve_within``, which also handles a pose already within
+  one step of a limit); every limit holds exactly for the step returned, for any step
+  limit (also 1 m steps that never bind). When the limits leave no feasible step (or the
+  solver fails), the unconstrained step is projected onto them.
 - ``none``: the paper's unconstrained closed form below; the loop saturates and the backend
   clips (or refuses) what leaves its feasible set. This is the paper's variant, kept for
   side-by-side tables (``controller.constraints=none``).
@@ -210,28 +212,14 @@ class MPC(Plugin):
 
     def _constrained(self, lhs: np.ndarray, rhs: np.ndarray,
                      cons: StepConstraints) -> np.ndarray:
-        """The QP step within the limits, scaled to the per-step limits (see the module
-        docstring)."""
-        from rodexp.qp import project, solve_qp
+        """The QP step within the limits, scaled to the per-step limits
+        (:func:`rodexp.qp.solve_within`; see the module docstring)."""
+        from rodexp.qp import project, solve_within
 
-        u = solve_qp(lhs, rhs, cons, self.cfg.solver)
-        if u is None:  # no feasible step in the limits' approximation, or a failed solve:
+        u = solve_within(lhs, rhs, cons, self.cfg.solver)
+        if u is None:  # the limits' rows leave no feasible step, or the solver failed:
             # the unconstrained step, projected onto the limits (the nearest feasible one)
             u = project(self._solve(lhs, rhs), cons)
-        worst = float(np.max(np.abs(u) / cons.max_step)) if u.size else 0.0
-        if worst <= 1.0:
-            return u
-        u = u / worst
-        # scaling keeps a step feasible when u = 0 is (a convex set containing 0)
-        if not cons.zero_feasible and cons.violation(u) > 1e-12:
-            # within one step of a limit: the per-step box among the constraints
-            boxed = StepConstraints(
-                np.maximum(cons.lower, -cons.max_step), np.minimum(cons.upper, cons.max_step),
-                cons.A, cons.b, cons.max_step, cons.names,
-            )
-            v = solve_qp(lhs, rhs, boxed, self.cfg.solver)
-            if v is not None:
-                u = v
         return u
 
     def _solve(self, lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:

@@ -144,3 +144,28 @@ def test_paper_form_refuses_constraints():
     with pytest.raises((ValueError, PluginConfigError), match="constraints=none"):
         registry.create("controller", "mpc", form="paper")
     registry.create("controller", "mpc", form="paper", constraints="none")
+
+
+@pytest.mark.parametrize("max_step", [0.01, 1.0])
+def test_qp_keeps_the_end_distance_for_any_step_limit(max_step):
+    """On the simulator with on_infeasible=raise, the constrained MPC never commands a step
+    that overstretches the rod, with 1 cm steps and with steps that never bind (1 m)."""
+    from rodexp import loop
+    from rodexp.plugins.backends.sim import SimBackend
+
+    b = SimBackend(layout="paper_sim")
+    obs = b.reset()
+    ctrl = registry.create("controller", "mpc")
+    cfg = loop.ServoConfig(max_linear_step_m=max_step)
+    ms = np.full(2, max_step)
+    J = np.eye(2)
+    for _ in range(60):  # push the gripper away from the clamp, along its chord
+        r = obs.r
+        s, s_star = np.zeros(2), 10.0 * r / np.linalg.norm(r)
+        cons = b.step_constraints(ms)
+        u_raw = ctrl.command(s, s_star, J, constraints=cons)
+        u, _ = loop.saturate(u_raw, np.zeros(2, bool), cfg.max_linear_step_m, 0.1)
+        assert cons.violation(u) <= 1e-12
+        obs = b.apply(u)  # raises InfeasibleCommandError on an overstretching step
+    d = b.end_distance_m(b.ends_from_r(b.r))
+    assert d > 0.99 * b.cfg.max_end_distance_ratio * b.rod_length_m  # it got to the limit

@@ -242,7 +242,7 @@ def test_equilibrium_works_before_reset_and_warm_starts():
 def test_step_constraints_are_an_inner_approximation(layout):
     """Every step within the step limits that satisfies the linearised limits is feasible
     for the simulator (with on_infeasible=raise, it is carried out), at poses near the end
-    distance limit."""
+    distance limit; and the constraints' exact check agrees with the simulator's."""
     from rodexp.plugins.backends.sim import SimBackend
 
     b = SimBackend(layout=layout)
@@ -260,12 +260,15 @@ def test_step_constraints_are_an_inner_approximation(layout):
             d = ends[1, :2] - ends[0, :2]
             grow = b._distance_map.T @ (d / np.linalg.norm(d))
             u = np.clip(u + 0.01 * grow, -max_step, max_step)
-        if cons.violation(u) > 0:
+        A, bb = cons.linear()
+        inside = np.all(A @ u <= bb) and np.all(u >= cons.lower) and np.all(u <= cons.upper)
+        if not inside:
             continue
+        assert cons.violation(u) == 0.0
         b.apply(u)  # raises InfeasibleCommandError if the approximation were not inside
         n_ok += 1
         dist = b.end_distance_m(b.ends_from_r(b.r))
         assert dist <= b.cfg.max_end_distance_ratio * L + 1e-12
     assert n_ok > 50
-    cons = b.step_constraints(max_step)
-    assert cons.b[0] < 0.02  # the walk did reach the limit
+    lim = b.step_constraints(max_step).distances[0]
+    assert lim.r_max - lim.dist < 0.02  # the walk did reach the limit

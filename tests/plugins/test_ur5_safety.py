@@ -318,12 +318,15 @@ def test_step_constraints_keep_every_rule():
     n_ok, slack = 0, np.inf
     for k in range(600):
         cons = layer.step_constraints(r, max_step)
-        slack = min(slack, float(cons.b.min()))
+        lim = cons.distances[0]
+        slack = min(slack, lim.r_max - lim.dist, lim.dist - lim.r_min)
         u = rng.uniform(-max_step, max_step)
         u[[0, 3]] += (-0.01, 0.01) if k < 300 else (0.01, -0.01)  # stretch, then squeeze
         u = np.clip(u, -max_step, max_step)
-        if cons.violation(u) > 0:
+        A, b = cons.linear()
+        if np.any(A @ u > b) or np.any(u < cons.lower) or np.any(u > cons.upper):
             continue
+        assert cons.violation(u) == 0.0
         assert layer.violation(r + u) is None
         r = r + u
         n_ok += 1

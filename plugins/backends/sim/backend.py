@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from rodexp.interfaces import (
+    DistanceLimit,
     InfeasibleCommandError,
     Observation,
     Plugin,
@@ -500,24 +501,20 @@ class SimBackend(Plugin):
     def step_constraints(self, max_step) -> StepConstraints:
         """The limits on the next increment u at the current pose (see
         :class:`~rodexp.interfaces.StepConstraints`): the workspace box and the angle range
-        as bounds, and the end distance ``|p1 - p0| <= max_end_distance_ratio * L`` as one
-        row ``n^T delta <= sqrt(D^2 - t^2) - |d|``, where d = p1 - p0, n = d / |d|, delta the
-        change of d that u makes, and t the largest change of d that ``max_step`` (q,)
-        allows: an inner approximation of the disk, exact up to t^2 / (2 D)."""
+        as bounds, and the end distance ``|p1 - p0| <= max_end_distance_ratio * L`` as an
+        exact :class:`~rodexp.interfaces.DistanceLimit` (d = p1 - p0, changed by M u)."""
         self._require_reset()
         r = self.ends_[self._rows, self._cols]
         max_step = np.asarray(max_step, dtype=float)
         lower, upper = self.r_low - r, self.r_high - r
-        M = self._distance_map
+        none = np.zeros((0, self.q)), np.zeros(0)
+        if not self._distance_moves:
+            return StepConstraints(lower, upper, *none, max_step)
         d = self.ends_[1, :2] - self.ends_[0, :2]
-        dist = math.hypot(d[0], d[1])
-        if not self._distance_moves or dist == 0.0:
-            return StepConstraints(lower, upper, np.zeros((0, self.q)), np.zeros(0), max_step)
-        D = self.cfg.max_end_distance_ratio * self.rod_length_m
-        t = np.abs(M) @ max_step
-        b = math.sqrt(max(D * D - float(t @ t), 0.0)) - dist
-        return StepConstraints(lower, upper, ((d / dist) @ M)[None, :], np.array([b]),
-                               max_step, ("end_distance",))
+        lim = DistanceLimit(self._distance_map, d,
+                            self.cfg.max_end_distance_ratio * self.rod_length_m,
+                            name="end_distance")
+        return StepConstraints(lower, upper, *none, max_step, distances=(lim,))
 
     def sample_r(self, rng: np.random.Generator) -> np.ndarray:
         """Uniformly random feasible grasped DOFs inside the workspace bounds, with the ends

@@ -30,7 +30,12 @@ from typing import Any
 
 import numpy as np
 
-from rodexp.interfaces import InfeasibleCommandError, RodexpError, StepConstraints
+from rodexp.interfaces import (
+    DistanceLimit,
+    InfeasibleCommandError,
+    RodexpError,
+    StepConstraints,
+)
 
 __all__ = [
     "SafetyError",
@@ -182,29 +187,19 @@ class SafetyLayer:
         return r0 + lo * (r1 - r0)
 
     def step_constraints(self, r: np.ndarray, max_step: np.ndarray) -> StepConstraints:
-        """The rules as linearised limits on the next increment u from pose ``r`` (see
+        """The rules as limits of the next increment u from pose ``r`` (see
         :class:`~rodexp.interfaces.StepConstraints`): the boxes as bounds; the gripper
-        distance d = |p1 - p0| as two rows valid for every increment within the step limits
-        (``max_step``, and this layer's own speed x period where that is smaller):
-        ``n^T delta <= sqrt(D_max^2 - t^2) - d`` (never overstretch) and
-        ``-n^T delta <= d - D_min`` (never collide), n = (p1 - p0) / d, delta the change of
-        p1 - p0, t the largest change of it one step can make."""
+        distance ``min_gripper_distance_m <= |p1 - p0| <= max_gripper_distance_m`` as an
+        exact :class:`~rodexp.interfaces.DistanceLimit`. ``max_step`` is capped at this
+        layer's own speed x period."""
         lim = self.limits
         r = np.asarray(r, dtype=float)
         step = np.minimum(np.asarray(max_step, dtype=float), lim.max_speed * lim.period_s)
-        lower, upper = lim.low - r, lim.high - r
         M = np.array([[-1.0, 0, 0, 1, 0, 0], [0, -1.0, 0, 0, 1, 0]])
-        dvec = r[[3, 4]] - r[[0, 1]]
-        d = float(np.hypot(dvec[0], dvec[1]))
-        if d == 0.0:
-            return StepConstraints(lower, upper, np.zeros((0, 6)), np.zeros(0), step)
-        t = np.abs(M) @ step
-        n = (dvec / d) @ M
-        D = lim.max_gripper_distance_m
-        b_max = math.sqrt(max(D * D - float(t @ t), 0.0)) - d
-        return StepConstraints(lower, upper, np.vstack([n, -n]),
-                               np.array([b_max, d - lim.min_gripper_distance_m]), step,
-                               ("max_gripper_distance", "min_gripper_distance"))
+        dist = DistanceLimit(M, r[[3, 4]] - r[[0, 1]], lim.max_gripper_distance_m,
+                             lim.min_gripper_distance_m, name="gripper_distance")
+        return StepConstraints(lim.low - r, lim.high - r, np.zeros((0, 6)), np.zeros(0), step,
+                               distances=(dist,))
 
     # ------------------------------------------------------------------ commands
     def saturate(self, u: np.ndarray, mode: str | None = None) -> tuple[np.ndarray, bool]:
