@@ -51,9 +51,12 @@ class QuasiNewtonConfig(SecantConfig):
     """
 
     frame: str = "learned"
+    tau: float = 0.0
 
     def validate(self) -> None:
         super().validate()
+        if not (0.0 <= self.tau < 1.0):
+            raise ValueError(f"tau must be in [0, 1), got {self.tau}")
         if self.frame not in FRAMES:
             raise ValueError(f"frame must be one of {', '.join(FRAMES)}, got {self.frame!r}")
 
@@ -103,7 +106,7 @@ class _QuasiNewton(EstimatorBase):
         c = self.cfg
         Q = self._frame(J, u, y)  # a valid frame by construction: no need to re-check it
         return updates._quasi_newton_checked(
-            type(self)._kind, J, u, y, c.step, c.eps, c.u_min, Q
+            type(self)._kind, J, u, y, c.step, c.eps, c.u_min, Q, c.tau
         )
 
 

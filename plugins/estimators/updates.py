@@ -113,6 +113,7 @@ class UpdateStatus(StrEnum):
     """What an update did. ``skipped`` statuses leave ``J`` unchanged."""
 
     UPDATED = "updated"
+    FALLBACK = "updated_psb"
     EXACT = "exact"
     SMALL_U = "skipped_small_u"
     DEGENERATE = "skipped_degenerate"
@@ -316,29 +317,45 @@ def _r1(J, u, y, step, u_min):
 # ----------------------------------------------------------------------------- SR1, DFP, BFGS
 
 
-def _quasi_newton(kind, J, u, y, step, eps, u_min, Q, full_output):
+def _quasi_newton(kind, J, u, y, step, eps, u_min, Q, full_output, tau=0.0):
     """Shared body of ``sr1``, ``dfp``, ``bfgs``; see the module docstring."""
     _check_step(step)
+    if not (0.0 <= tau < 1.0):
+        raise ValueError(f"tau must be in [0, 1), got {tau}")
     J, u, y = check_shapes(J, u, y)
     Q, _ = _identification(J, Q)
-    J_new, status = _quasi_newton_checked(kind, J, u, y, step, eps, u_min, Q)
+    J_new, status = _quasi_newton_checked(kind, J, u, y, step, eps, u_min, Q, tau)
     return (J_new, status) if full_output else J_new
 
 
-def _quasi_newton_checked(kind, J, u, y, step, eps, u_min, Q):
+def _quasi_newton_checked(kind, J, u, y, step, eps, u_min, Q, tau=0.0):
     """``_quasi_newton`` on checked arrays and a valid frame ``Q`` (p, q), or None for the
     polar factor of J: ``(J_new, status)``."""
     with np.errstate(all="ignore"):
         if Q is None:
             Q = _polar_Q(J)
-        out = _qn_body(kind, J, u, y, step, eps, u_min, Q)
+        out = _qn_body(kind, J, u, y, step, eps, u_min, Q, tau)
     J_new, status = out
-    if status is UpdateStatus.UPDATED and not np.isfinite(J_new).all():
+    if not status.skipped and status is not UpdateStatus.EXACT and not np.isfinite(J_new).all():
         return J, UpdateStatus.NONFINITE
     return out
 
 
-def _qn_body(kind, J, u, y, step, eps, u_min, Q):
+def _ill_conditioned(kind, A, s, ya, tau, ns, n_ya):
+    """True when the pair ``(s, ya)`` fails the method's conditioning test at level ``tau``
+    (cosines, see ``sr1`` / ``dfp`` / ``bfgs``): the step is then a PSB step."""
+    if kind == "sr1":
+        rr = ya - A @ s
+        return not abs(float(rr @ s)) >= tau * _norm(rr) * ns
+    if not float(ya @ s) >= tau * n_ya * ns:
+        return True
+    if kind == "bfgs":
+        As = A @ s
+        return not float(s @ As) >= tau * _norm(As) * ns
+    return False
+
+
+def _qn_body(kind, J, u, y, step, eps, u_min, Q, tau=0.0):
     data, status = _normalised(J, u, y, u_min)
     if data is None:
         return J, status
@@ -385,10 +402,12 @@ def _qn_body(kind, J, u, y, step, eps, u_min, Q):
         return J_pre, UpdateStatus.EXACT
     n_uh = _norm(uh)
     n_c = _norm_ss(c, ss_c)
+    if tau > 0.0 and _ill_conditioned(kind, S_c, uh, c, tau, n_uh, n_c):
+        kind, status = "psb", UpdateStatus.FALLBACK
     dS = _core_update(kind, S_c, uh, c, eps, n_uh, n_c)
     if dS is None:
         return J, UpdateStatus.DEGENERATE
-    if kind == "sr1":
+    if kind in ("sr1", "psb"):
         v, n_v = uh, n_uh  # outside range(Q) there is no symmetry: Broyden's least change
     else:
         v, n_v = c, n_c  # the least change in the method's weighted norm, M u = c
@@ -414,6 +433,12 @@ def _core_update(kind, A, s, ya, eps, ns=None, n_ya=None):
         if not abs(den) > eps * _norm(rr) * ns:
             return None
         return rr[:, None] * (rr / den)
+    if kind == "psb":
+        # Powell symmetric Broyden: (rr s^T + s rr^T)/(s^T s) - (rr^T s) s s^T/(s^T s)^2
+        sh = s / (ns * ns)
+        return rr[:, None] * sh + s[:, None] * (rr / (ns * ns)) - float(rr @ s) * (
+            sh[:, None] * sh
+        )
     den = float(ya @ s)
     if n_ya is None:
         n_ya = _norm(ya)
@@ -442,6 +467,7 @@ def sr1(
     eps: float = DEFAULT_EPS,
     u_min: float = DEFAULT_U_MIN,
     Q: np.ndarray | None = None,
+    tau: float = 0.0,
     full_output: bool = False,
 ):
     """Symmetric rank-one update (paper eq. 5) for a rectangular J in the frame Q.
@@ -460,7 +486,7 @@ def sr1(
     something"). With ``Q = I`` and symmetric J (p = q) this is exactly textbook SR1.
     Skip rule (Nocedal & Wright eq. 6.26): ``|r_c^T u| <= eps |r_c| |u|``.
     """
-    return _quasi_newton("sr1", J, u, y, step, eps, u_min, Q, full_output)
+    return _quasi_newton("sr1", J, u, y, step, eps, u_min, Q, full_output, tau)
 
 
 def dfp(
@@ -472,6 +498,7 @@ def dfp(
     eps: float = DEFAULT_EPS,
     u_min: float = DEFAULT_U_MIN,
     Q: np.ndarray | None = None,
+    tau: float = 0.0,
     full_output: bool = False,
 ):
     """Davidon-Fletcher-Powell rank-two update (paper eq. 7) for a rectangular J in frame Q.
@@ -492,7 +519,7 @@ def dfp(
     exactly textbook DFP. Skip rule: ``|c^T u| <= eps |c| |u|`` (the sign of the curvature
     ``c^T u`` is not enforced).
     """
-    return _quasi_newton("dfp", J, u, y, step, eps, u_min, Q, full_output)
+    return _quasi_newton("dfp", J, u, y, step, eps, u_min, Q, full_output, tau)
 
 
 def bfgs(
@@ -504,6 +531,7 @@ def bfgs(
     eps: float = DEFAULT_EPS,
     u_min: float = DEFAULT_U_MIN,
     Q: np.ndarray | None = None,
+    tau: float = 0.0,
     full_output: bool = False,
 ):
     """Broyden-Fletcher-Goldfarb-Shanno rank-two update (paper eq. 6) for rectangular J.
@@ -520,7 +548,7 @@ def bfgs(
     textbook BFGS. Skip rules: ``|c^T u| <= eps |c| |u|`` and
     ``|u^T S_c u| <= eps |S_c u| |u|`` (the term is dropped when ``S_c u = 0``).
     """
-    return _quasi_newton("bfgs", J, u, y, step, eps, u_min, Q, full_output)
+    return _quasi_newton("bfgs", J, u, y, step, eps, u_min, Q, full_output, tau)
 
 
 # ----------------------------------------------------------------------------- textbook
