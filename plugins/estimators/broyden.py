@@ -92,26 +92,45 @@ class _QuasiNewton(EstimatorBase):
             )
         self.A_ = J0.copy()
 
-    def _frame(self, J: np.ndarray, u: np.ndarray, y: np.ndarray) -> np.ndarray | None:
+    def _frame(self, J: np.ndarray, u: np.ndarray, y: np.ndarray):
+        """``(Q, k)``: the frame (p, q) and its rank, or ``(None, None)`` for polar(J)."""
         c = self.cfg
         if c.frame == "identity":
-            return updates._eye(J.shape[0])
+            return updates._eye(J.shape[0]), J.shape[0]
         if c.frame == "polar":
-            return None
+            return None, None
         # A_ is finite (started at the checked J0; r1 never returns non-finite values)
         self.A_, _ = updates._r1(self.A_, u, y, 1.0, c.u_min)
-        return updates._polar_Q(self.A_)
+        return updates._polar_Qk(self.A_)
 
     def _step(self, J, u, y):
         c = self.cfg
-        Q = self._frame(J, u, y)  # a valid frame by construction: no need to re-check it
+        if c.frame == "learned" and c.step == 1.0:
+            out = updates._learned_fast(type(self)._kind, J, self.A_, u, y, c.eps, c.u_min,
+                                        c.tau)
+            if out is not None:
+                J_new, self.A_, status = out
+                return J_new, status
+        Q, k = self._frame(J, u, y)  # a valid frame by construction: no need to re-check it
         return updates._quasi_newton_checked(
-            type(self)._kind, J, u, y, c.step, c.eps, c.u_min, Q, c.tau
+            type(self)._kind, J, u, y, c.step, c.eps, c.u_min, Q, c.tau, k
         )
+
+
+@dataclass
+class SR1Config(QuasiNewtonConfig):
+    tau: float = 0.1
+
+
+@dataclass
+class RankTwoConfig(QuasiNewtonConfig):
+    tau: float = 0.8
 
 
 class SR1(_QuasiNewton):
     """Symmetric rank-one update for rectangular J (eq. 5), see ``updates.sr1``."""
+
+    Config = SR1Config
 
     _rule = staticmethod(updates.sr1)
     _kind = "sr1"
@@ -120,12 +139,16 @@ class SR1(_QuasiNewton):
 class DFP(_QuasiNewton):
     """DFP rank-two update for rectangular J (eq. 7), see ``updates.dfp``."""
 
+    Config = RankTwoConfig
+
     _rule = staticmethod(updates.dfp)
     _kind = "dfp"
 
 
 class BFGS(_QuasiNewton):
     """BFGS rank-two update for rectangular J (eq. 6), see ``updates.bfgs``."""
+
+    Config = RankTwoConfig
 
     _rule = staticmethod(updates.bfgs)
     _kind = "bfgs"

@@ -253,10 +253,15 @@ def _svd_rank(J, rtol=None):
 
 def _polar_Q(J: np.ndarray) -> np.ndarray:
     """The polar factor Q of a finite float (p, q) array: ``polar(J)[0]`` without S."""
+    return _polar_Qk(J)[0]
+
+
+def _polar_Qk(J: np.ndarray) -> tuple[np.ndarray, int]:
+    """``(Q, k)``: the polar factor of a finite float (p, q) array and its rank k."""
     U, _, Vt, k = _svd_rank(J)
     if k == Vt.shape[0]:
-        return U @ Vt
-    return U[:, :k] @ Vt[:k]
+        return U @ Vt, k
+    return U[:, :k] @ Vt[:k], k
 
 
 def _identification(J: np.ndarray, Q: np.ndarray | None):
@@ -328,13 +333,13 @@ def _quasi_newton(kind, J, u, y, step, eps, u_min, Q, full_output, tau=0.0):
     return (J_new, status) if full_output else J_new
 
 
-def _quasi_newton_checked(kind, J, u, y, step, eps, u_min, Q, tau=0.0):
-    """``_quasi_newton`` on checked arrays and a valid frame ``Q`` (p, q), or None for the
-    polar factor of J: ``(J_new, status)``."""
+def _quasi_newton_checked(kind, J, u, y, step, eps, u_min, Q, tau=0.0, k=None):
+    """``_quasi_newton`` on checked arrays and a valid frame ``Q`` (p, q) of rank ``k`` (None:
+    not known), or ``Q = None`` for the polar factor of J: ``(J_new, status)``."""
     with np.errstate(all="ignore"):
         if Q is None:
-            Q = _polar_Q(J)
-        out = _qn_body(kind, J, u, y, step, eps, u_min, Q, tau)
+            Q, k = _polar_Qk(J)
+        out = _qn_body(kind, J, u, y, step, eps, u_min, Q, tau, k)
     J_new, status = out
     if not status.skipped and status is not UpdateStatus.EXACT and not np.isfinite(J_new).all():
         return J, UpdateStatus.NONFINITE
@@ -355,7 +360,9 @@ def _ill_conditioned(kind, A, s, ya, tau, ns, n_ya):
     return False
 
 
-def _qn_body(kind, J, u, y, step, eps, u_min, Q, tau=0.0):
+def _qn_body(kind, J, u, y, step, eps, u_min, Q, tau=0.0, k=None):
+    """See the module docstring. ``k``: the rank of the frame Q if known (``k == q``, a
+    frame of full column rank, makes ``P_D = I``: no completion and a shorter path)."""
     data, status = _normalised(J, u, y, u_min)
     if data is None:
         return J, status
@@ -363,33 +370,26 @@ def _qn_body(kind, J, u, y, step, eps, u_min, Q, tau=0.0):
     q = J.shape[1]
     QT = Q.T
     C = QT @ J
-    P_D = QT @ Q
-    S = P_D @ (0.5 * (C + C.T)) @ P_D
-    J_pre = J + Q @ (S - C)  # = Q S + (I - Q Q^T) J; = J when Q^T J = S
-    Jpu = J_pre @ uh
-    r = yh - Jpu
-    if math.isfinite(float(S.sum())) or np.isfinite(S).all():
-        _, sv, _, info = _lapack.dgesdd(S, compute_uv=0)  # = np.linalg.svd(S, compute_uv=False)
-        if info != 0:
-            sv = np.linalg.svd(S, compute_uv=False)
-        sv = sv.tolist()
+    if k == q:  # P_D = Q^T Q = I: S = sym(C), S_c = S, c = Q^T y
+        S = 0.5 * (C + C.T)
+        J_pre = J + Q @ (S - C)
+        Jpu = J_pre @ uh
+        r = yh - Jpu
+        S_c = S
+        c = QT @ yh
+        r_perp = r - Q @ (c - S @ uh)  # Q^T r = c - S u
+        mu = 1.0
     else:
-        sv = [_INF]
-    mu = 1.0  # typical gain of S: the geometric mean of its non-zero singular values
-    if sv[0] > 0:
-        tol = q * _EPS_MACH * sv[0]
-        logs = 0.0
-        n = 0
-        for x in sv:
-            if x > tol:
-                logs += math.log(x)
-                n += 1
-        if n:
-            mu = math.exp(logs / n)
-    u_perp = uh - P_D @ uh
-    S_c = S + mu * (_eye(q) - P_D)  # completed core (q, q)
-    c = QT @ yh + mu * u_perp  # "y seen in the domain"; = S_c u when y = J_pre u
-    r_perp = r - Q @ (QT @ r)  # the residual outside range(Q)
+        P_D = QT @ Q
+        S = P_D @ (0.5 * (C + C.T)) @ P_D
+        J_pre = J + Q @ (S - C)  # = Q S + (I - Q Q^T) J; = J when Q^T J = S
+        Jpu = J_pre @ uh
+        r = yh - Jpu
+        mu = _typical_gain(S, q)
+        u_perp = uh - P_D @ uh
+        S_c = S + mu * (_eye(q) - P_D)  # completed core (q, q)
+        c = QT @ yh + mu * u_perp  # "y seen in the domain"; = S_c u when y = J_pre u
+        r_perp = r - Q @ (QT @ r)  # the residual outside range(Q)
     ss_r = float(r @ r)
     ss_c = float(c @ c)
     if not (ss_r < _INF and ss_c < _INF) and not (
@@ -400,7 +400,7 @@ def _qn_body(kind, J, u, y, step, eps, u_min, Q, tau=0.0):
         return J, UpdateStatus.NONFINITE
     if _norm_ss(r, ss_r) <= 4.0 * _EPS_MACH * (n_yh + _norm(Jpu)):
         return J_pre, UpdateStatus.EXACT
-    n_uh = _norm(uh)
+    n_uh = 1.0  # uh = u / |u|
     n_c = _norm_ss(c, ss_c)
     if tau > 0.0 and _ill_conditioned(kind, S_c, uh, c, tau, n_uh, n_c):
         kind, status = "psb", UpdateStatus.FALLBACK
@@ -416,6 +416,146 @@ def _qn_body(kind, J, u, y, step, eps, u_min, Q, tau=0.0):
         return J, UpdateStatus.DEGENERATE
     dJ = Q @ dS + r_perp[:, None] * (v / vu)
     return J_pre + (dJ if step == 1.0 else step * dJ), status
+
+
+def _typical_gain(S, q):
+    """The geometric mean of the non-zero singular values of S (q, q); 1 if S = 0, inf if S
+    is not finite."""
+    if not (math.isfinite(float(S.sum())) or np.isfinite(S).all()):
+        return _INF
+    _, sv, _, info = _lapack.dgesdd(S, compute_uv=0)  # = np.linalg.svd(S, compute_uv=False)
+    if info != 0:
+        sv = np.linalg.svd(S, compute_uv=False)
+    sv = sv.tolist()
+    if not sv[0] > 0:
+        return 1.0
+    tol = q * _EPS_MACH * sv[0]
+    logs = 0.0
+    n = 0
+    for x in sv:
+        if x > tol:
+            logs += math.log(x)
+            n += 1
+    return math.exp(logs / n) if n else 1.0
+
+
+def _learned_fast(kind, J, A, u, y, eps, u_min, tau):
+    """Fast path of one ``sr1`` / ``dfp`` / ``bfgs`` plugin step with ``frame='learned'``
+    and ``step = 1``: ``(J_new, A_new, status)``, or None whenever anything is unusual
+    (tiny or non-finite data, a frame without full column rank (p < q), an exact or
+    degenerate pair); the caller then takes the general path (``_r1`` on the companion A,
+    ``_polar_Qk``, ``_qn_body``), which it equals to rounding (tested).
+
+    The same formulas in fewer NumPy calls, with ``P_D = I``: ``S = sym(C)``, ``c = Q^T y``,
+    ``r_c = c - S u``, ``r_perp = (I - Q Q^T)(y - J u) = (y - J u) - Q (c - C u)`` and
+    ``J_new = J + Q (S - C + dS) + r_perp w^T`` (``J_pre = J + Q (S - C)``).
+    """
+    ss_u = float(u @ u)
+    if not (1e-280 < ss_u < 1e280):
+        return None
+    un = math.sqrt(ss_u)
+    if un < u_min:
+        return None
+    with np.errstate(all="ignore"):
+        uh = u / un
+        yh = y / un
+        # the companion: Broyden's update of A (``_r1``)
+        Au = A @ uh
+        rA = yh - Au
+        ss_rA = float(rA @ rA)
+        ss_yh = float(yh @ yh)
+        if not (ss_rA < 1e280 and ss_yh < 1e280):
+            return None
+        n_yh = math.sqrt(ss_yh)
+        if math.sqrt(ss_rA) <= 4.0 * _EPS_MACH * (n_yh + math.sqrt(float(Au @ Au))):
+            return None
+        A_new = A + rA[:, None] * uh
+        # the frame: polar factor of A_new (``_polar_Qk``) of full rank min(p, q)
+        U, sv, Vt, info = _lapack.dgesdd(A_new, compute_uv=1, full_matrices=0)
+        p, q = J.shape
+        m = min(p, q)
+        if info != 0 or not sv[m - 1] > max(p, q) * _EPS_MACH * sv[0]:
+            return None
+        Q = U @ Vt
+        QT = Q.T
+        C = QT @ J
+        c = QT @ yh
+        if m == q:  # P_D = I: S = sym(C), S_c = S
+            S = 0.5 * (C + C.T)
+            Su = S @ uh
+            rc = c - Su
+            r_perp = (yh - J @ uh) - Q @ (c - C @ uh)
+            ss_rp = float(r_perp @ r_perp)
+            J_base = J + Q @ (S - C)  # J_pre
+        else:  # p < q: Q Q^T = I, so J = Q C, J_pre = Q S and r_perp = 0
+            V = Vt.T
+            Sk = Vt @ (0.5 * (C + C.T)) @ V  # (p, p): S = V Sk V^T
+            _, svk, _, info = _lapack.dgesdd(Sk, compute_uv=0)
+            if info != 0 or not svk[0] > 0.0:
+                return None
+            tol = q * _EPS_MACH * float(svk[0])
+            logs = [math.log(x) for x in svk.tolist() if x > tol]
+            mu = math.exp(sum(logs) / len(logs))
+            S = V @ (Sk @ Vt)
+            u_perp = uh - V @ (Vt @ uh)
+            rc = c - S @ uh  # = c_completed - S_c u
+            c = c + mu * u_perp
+            Su = S @ uh + mu * u_perp  # = S_c u
+            S = S + mu * (_eye(q) - V @ Vt)  # S_c, the completed core
+            r_perp = None
+            ss_rp = 0.0
+            J_base = Q @ S  # = J_pre (Q kills the completion)
+        ss_rc = float(rc @ rc)
+        ss_c = float(c @ c)
+        nr2 = ss_rc + ss_rp
+        if not (nr2 < 1e280 and ss_c < 1e280):
+            return None
+        nr = math.sqrt(nr2)
+        if nr <= 4.0 * _EPS_MACH * (2.0 * n_yh + nr):  # near the exactness test: general path
+            return None
+        n_c = math.sqrt(ss_c)
+        n_rc = math.sqrt(ss_rc)
+        status = UpdateStatus.UPDATED
+        w = uh
+        dS = None
+        if kind == "sr1":
+            den = float(rc @ uh)
+            if tau > 0.0 and not abs(den) >= tau * n_rc:
+                status = UpdateStatus.FALLBACK
+            elif abs(den) > eps * n_rc:
+                dS = rc[:, None] * (rc / den)
+            else:
+                return None
+        else:
+            cu = float(c @ uh)
+            if tau > 0.0 and not cu >= tau * n_c:
+                status = UpdateStatus.FALLBACK
+            elif not abs(cu) > eps * n_c:
+                return None
+            elif kind == "dfp":
+                cd = c / cu
+                dS = rc[:, None] * cd + c[:, None] * (rc / cu) - float(rc @ uh) * (cd[:, None] * cd)
+                w = cd
+            else:
+                sSs = float(uh @ Su)
+                n_Su = math.sqrt(float(Su @ Su))
+                if tau > 0.0 and not sSs >= tau * n_Su:
+                    status = UpdateStatus.FALLBACK
+                elif not (n_Su > 0.0 and abs(sSs) > eps * n_Su):
+                    return None
+                else:
+                    cd = c / cu
+                    dS = c[:, None] * cd - Su[:, None] * (Su / sSs)
+                    w = cd
+        if dS is None:  # PSB: (r_c u^T + u r_c^T) - (r_c^T u) u u^T, |u| = 1
+            dS = rc[:, None] * uh + uh[:, None] * rc - float(rc @ uh) * (uh[:, None] * uh)
+            w = uh
+        J_new = J_base + Q @ dS
+        if r_perp is not None:
+            J_new += r_perp[:, None] * w
+        if not math.isfinite(float(J_new.sum())):
+            return None
+    return J_new, A_new, status
 
 
 def _core_update(kind, A, s, ya, eps, ns=None, n_ya=None):
@@ -609,9 +749,24 @@ def _paper(J, u, y, compute, full_output):
 
 
 def _pinv(A: np.ndarray) -> np.ndarray:
-    """MATLAB's ``pinv``: tolerance ``max(size(A)) * eps(norm(A))``."""
-    A = np.atleast_2d(A)
-    return np.linalg.pinv(A, rcond=max(A.shape) * _EPS_MACH)
+    """MATLAB's ``pinv``: singular values below ``max(size(A)) * eps * sigma_max`` count as
+    zero (as ``np.linalg.pinv(A, rcond=max(A.shape) * eps)``, which it equals to rounding,
+    tested; LAPACK gesdd directly, without NumPy's per-call overhead)."""
+    A = np.atleast_2d(np.asarray(A, dtype=float))
+    m, n = A.shape
+    if m == 1 and n == 1:  # the scalar pinv of r1_paper
+        a = float(A[0, 0])
+        return np.array([[1.0 / a if a != 0.0 else 0.0]])
+    if not np.isfinite(A).all():
+        raise np.linalg.LinAlgError("pinv of a matrix with NaN or inf entries")
+    U, sv, Vt, info = _lapack.dgesdd(A, compute_uv=1, full_matrices=0)
+    if info != 0:
+        return np.linalg.pinv(A, rcond=max(A.shape) * _EPS_MACH)
+    cutoff = max(A.shape) * _EPS_MACH * (float(sv[0]) if sv.size else 0.0)
+    keep = sv > cutoff
+    if not keep.any():
+        return np.zeros((n, m))
+    return (Vt[keep].T / sv[keep]) @ U[:, keep].T
 
 
 def r1_paper(J: np.ndarray, u: np.ndarray, y: np.ndarray, *, full_output: bool = False):
@@ -657,7 +812,8 @@ def dfp_paper(J: np.ndarray, u: np.ndarray, y: np.ndarray, *, full_output: bool 
         r = y - J @ u
         uyT = np.outer(u, y)
         first = (np.outer(r, y) + np.outer(y, r)) @ _pinv(uyT)
-        return J + first - (y @ y) / np.linalg.norm(uyT, 2) * np.outer(r, u)
+        # norm(u y^T) = |u| |y| (the 2-norm of an outer product; no SVD needed)
+        return J + first - (y @ y) / (_norm(u) * _norm(y)) * np.outer(r, u)
 
     return _paper(J, u, y, f, full_output)
 
@@ -724,8 +880,10 @@ def rls(
     def out(Jn, Pn, status):
         return (Jn, Pn, status) if full_output else (Jn, Pn)
 
-    un = _norm(u)
-    if not (np.isfinite(un) and np.all(np.isfinite(y))):
+    with np.errstate(all="ignore"):
+        un = _norm(u)
+        finite_y = float(y @ y) < _INF or np.isfinite(y).all()
+    if not (math.isfinite(un) and finite_y):
         return out(J, P, UpdateStatus.NONFINITE)
     if un < u_min or un == 0.0:
         return out(J, P, UpdateStatus.SMALL_U)
@@ -734,11 +892,18 @@ def rls(
         Pu = P @ u
         den = forgetting + float(u @ Pu)
         k = Pu / den
-        J_new = J + np.outer(r, k)
-        P_new = (P - np.outer(k, Pu)) / forgetting
+        J_new = J + r[:, None] * k  # = np.outer(r, k)
+        P_new = (P - k[:, None] * Pu) / forgetting
         P_new = 0.5 * (P_new + P_new.T)
-    if not (np.isfinite(den) and np.all(np.isfinite(J_new)) and np.all(np.isfinite(P_new))):
+        # a finite sum means finite entries (inf and NaN propagate)
+        finite = math.isfinite(den + float(J_new.sum()) + float(P_new.sum()))
+    if not finite:
         return out(J, P, UpdateStatus.NONFINITE)
-    w, V = np.linalg.eigh(P_new)
-    P_new = (V * np.clip(w, p_min, p_max)) @ V.T
+    # clip the eigenvalues of P to [p_min, p_max]; skipped (no eigendecomposition) when P is
+    # already inside: lambda_max <= trace(P) <= p_max, and for p_min = 0 a successful
+    # Cholesky factorisation shows P > 0 (the usual case; the clip would change nothing)
+    if not (p_min == 0.0 and float(np.trace(P_new)) <= p_max
+            and _lapack.dpotrf(P_new, lower=1, clean=0)[1] == 0):
+        w, V = np.linalg.eigh(P_new)
+        P_new = (V * np.clip(w, p_min, p_max)) @ V.T
     return out(J_new, P_new, UpdateStatus.UPDATED)

@@ -1,0 +1,221 @@
+"""Task ``bench_loop``: the cost of the control step's plugins, and estimator recovery.
+
+    rodexp task=bench_loop
+    rodexp task=bench_loop "task.variants={sr1_tau0: {name: sr1, tau: 0.0}}"
+
+1. Cost. For every registered estimator (``estimators``; empty = all, except those that
+   need a backend, such as the finite-difference ``oracle``, whose cost is the simulator's)
+   and every shape ``(p, q)`` of ``shapes`` (default 4 x 2, 6 x 6, 4 x 6): the wall time of
+   ``n_updates`` single ``update`` calls on a stream of 1 cm moves
+   (:func:`rodexp.plugins.estimators.benchmark.update_times_us`), logged as
+   ``update_us_<name>_<p>x<q>`` (median) and ``update_us_p90_<name>_<p>x<q>``. The same
+   for every registered controller (``controllers``; empty = all): ``command(s, s*, J)``
+   with a random J of that shape, ``command_us_<name>_<p>x<q>`` and
+   ``command_us_p90_<name>_<p>x<q>``. Summary: ``update_us_max_median`` (the largest
+   median over estimators and shapes) and ``command_us_max_median``.
+2. Recovery (``recovery: true``). For every estimator and every shape of
+   ``recovery_shapes`` (4 x 2, 3 x 3, 4 x 6, 6 x 6): the contract suite's recovery rule
+   (:func:`rodexp.plugins.estimators.benchmark.recovery_errors`, ``recovery_draws`` draws
+   of 60 moves of 1 cm from the true map plus noise 0.3), logged as
+   ``recovery_median_<name>_<p>x<q>``, ``recovery_worst_<name>_<p>x<q>`` and
+   ``recovery_pass_<name>_<p>x<q>`` (fraction of draws <= ``recovery_tol``).
+
+``variants`` adds named configurations beside the registered plugins, e.g. the previous
+SR1/DFP/BFGS design ``{sr1_tau0: {name: sr1, tau: 0.0}}``; a variant whose ``name`` is an
+estimator is benchmarked as one, a controller name as a controller.
+
+Everything is also written to ``bench_loop.json`` and a table ``bench_loop.md``. Timing
+numbers depend on the machine and its load (logged as ``load_avg_1min`` where the system
+reports it); they are logged, never asserted.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from rodexp import registry
+from rodexp.interfaces import Plugin
+from rodexp.plugins.estimators.benchmark import recovery_errors, update_times_us
+
+__all__ = ["BenchLoopTask"]
+
+
+@dataclass
+class BenchLoopConfig:
+    """estimators / controllers: names to benchmark (empty: every registered one);
+    shapes: (p, q) pairs for the cost; n_updates: timed calls per estimator and shape
+    (after ``warmup`` untimed ones), n_commands likewise for controllers;
+    recovery: also run the recovery rule at ``recovery_shapes`` with ``recovery_draws``
+    draws and tolerance ``recovery_tol``; variants: extra named configurations
+    ``{label: {name: <plugin>, <param>: <value>, ...}}``; seed: None = the run's seed."""
+
+    estimators: list[str] = field(default_factory=list)
+    controllers: list[str] = field(default_factory=list)
+    shapes: list[list[int]] = field(default_factory=lambda: [[4, 2], [6, 6], [4, 6]])
+    n_updates: int = 2000
+    n_commands: int = 2000
+    warmup: int = 100
+    recovery: bool = True
+    recovery_shapes: list[list[int]] = field(
+        default_factory=lambda: [[4, 2], [3, 3], [4, 6], [6, 6]]
+    )
+    recovery_draws: int = 40
+    recovery_tol: float = 1e-2
+    variants: dict[str, dict[str, Any]] = field(default_factory=dict)
+    seed: int | None = None
+
+    def validate(self) -> None:
+        for key in ("shapes", "recovery_shapes"):
+            for s in getattr(self, key):
+                if len(s) != 2 or min(s) < 1:
+                    raise ValueError(f"{key}: every entry must be [p, q] with p, q >= 1, got {s}")
+        if min(self.n_updates, self.n_commands) < 10 or self.warmup < 0:
+            raise ValueError("n_updates and n_commands must be >= 10 and warmup >= 0")
+        if self.recovery_draws < 1 or not self.recovery_tol > 0:
+            raise ValueError("recovery_draws must be >= 1 and recovery_tol > 0")
+        for kind in ("estimator", "controller"):
+            names = self.estimators if kind == "estimator" else self.controllers
+            for n in names:
+                registry.get_class(kind, n)  # unknown name: RegistryError with did-you-mean
+        for label, spec in self.variants.items():
+            if "name" not in spec:
+                raise ValueError(f"variants.{label}: needs a 'name' (the plugin to configure)")
+            _variant_kind(label, spec)
+
+
+def _variant_kind(label: str, spec: dict[str, Any]) -> str:
+    name = str(spec["name"])
+    for kind in ("estimator", "controller"):
+        if name in registry.available(kind):
+            return kind
+    raise ValueError(
+        f"variants.{label}: {name!r} is neither a registered estimator "
+        f"({', '.join(registry.available('estimator'))}) nor a controller "
+        f"({', '.join(registry.available('controller'))})"
+    )
+
+
+def _command_times_us(ctrl: Any, p: int, q: int, n: int, warmup: int, seed: int) -> np.ndarray:
+    import time
+
+    rng = np.random.default_rng([seed, p, q, 1])
+    J = rng.normal(size=(p, q))
+    S = 0.1 * rng.normal(size=(n + warmup, p))
+    s_star = 0.1 * rng.normal(size=p)
+    out = np.empty(n)
+    clock = time.perf_counter
+    for i in range(n + warmup):
+        t0 = clock()
+        ctrl.command(S[i], s_star, J)
+        dt = clock() - t0
+        if i >= warmup:
+            out[i - warmup] = dt * 1e6
+    return out
+
+
+class BenchLoopTask(Plugin):
+    """Cost of one estimator update and one controller command per shape (module docstring)."""
+
+    Config = BenchLoopConfig
+
+    def _plugins(self) -> tuple[dict[str, tuple], dict[str, tuple]]:
+        c = self.cfg
+        ests: dict[str, tuple] = {}
+        for n in c.estimators or registry.available("estimator"):
+            if getattr(registry.get_class("estimator", n), "needs_backend", False):
+                continue
+            ests[n] = (n, {})
+        ctrls = {n: (n, {}) for n in (c.controllers or registry.available("controller"))}
+        for label, spec in c.variants.items():
+            params = {k: v for k, v in dict(spec).items() if k != "name"}
+            target = ests if _variant_kind(label, spec) == "estimator" else ctrls
+            target[label] = (str(spec["name"]), params)
+        return ests, ctrls
+
+    def run(self, ctx: Any) -> dict[str, float]:
+        c = self.cfg
+        seed = int(c.seed if c.seed is not None else (getattr(ctx, "seed", 0) or 0))
+        ests, ctrls = self._plugins()
+        rows: list[dict[str, Any]] = []
+        metrics: dict[str, float] = {}
+        skipped: list[str] = [
+            n for n in (c.estimators or registry.available("estimator"))
+            if getattr(registry.get_class("estimator", n), "needs_backend", False)
+        ]
+        for label, (name, params) in ests.items():
+            for p, q in c.shapes:
+                t = update_times_us(lambda: registry.create("estimator", name, **params), p, q,
+                                    n_updates=c.n_updates, warmup=c.warmup, seed=seed)
+                rows.append({"kind": "estimator", "label": label, "p": p, "q": q,
+                             "median_us": float(np.median(t)),
+                             "p90_us": float(np.percentile(t, 90))})
+        for label, (name, params) in ctrls.items():
+            for p, q in c.shapes:
+                ctrl = registry.create("controller", name, **params)
+                t = _command_times_us(ctrl, p, q, c.n_commands, c.warmup, seed)
+                rows.append({"kind": "controller", "label": label, "p": p, "q": q,
+                             "median_us": float(np.median(t)),
+                             "p90_us": float(np.percentile(t, 90))})
+        for r in rows:
+            tag = "update_us" if r["kind"] == "estimator" else "command_us"
+            shape = f"{r['p']}x{r['q']}"
+            metrics[f"{tag}_{r['label']}_{shape}"] = r["median_us"]
+            metrics[f"{tag}_p90_{r['label']}_{shape}"] = r["p90_us"]
+        for kind, tag in (("estimator", "update_us"), ("controller", "command_us")):
+            med = [r["median_us"] for r in rows if r["kind"] == kind]
+            if med:
+                metrics[f"{tag}_max_median"] = float(max(med))
+
+        recovery: list[dict[str, Any]] = []
+        if c.recovery:
+            for label, (name, params) in ests.items():
+                for p, q in c.recovery_shapes:
+                    e = recovery_errors(lambda: registry.create("estimator", name, **params),
+                                        p, q, n_draws=c.recovery_draws, seed=seed)
+                    rec = {"label": label, "p": p, "q": q, "median": float(np.median(e)),
+                           "worst": float(np.max(e)), "pass": float(np.mean(e <= c.recovery_tol))}
+                    recovery.append(rec)
+                    shape = f"{p}x{q}"
+                    for k in ("median", "worst", "pass"):
+                        metrics[f"recovery_{k}_{label}_{shape}"] = rec[k]
+        try:
+            metrics["load_avg_1min"] = float(os.getloadavg()[0])
+        except OSError:
+            pass
+        ctx.log_dict({"seed": seed, "cost": rows, "recovery": recovery,
+                      "skipped_estimators": skipped, "summary": metrics}, "bench_loop.json")
+        ctx.log_text(self._markdown(rows, recovery, skipped, c.recovery_tol), "bench_loop.md")
+        return metrics
+
+    @staticmethod
+    def _markdown(rows: list[dict], recovery: list[dict], skipped: list[str], tol: float) -> str:
+        out = ["# bench_loop", ""]
+        for kind, what in (("estimator", "update"), ("controller", "command")):
+            sel = [r for r in rows if r["kind"] == kind]
+            if not sel:
+                continue
+            shapes = list(dict.fromkeys(f"{r['p']}x{r['q']}" for r in sel))
+            out += [f"## {kind}: one {what}, median / p90 (us)", "",
+                    "| " + kind + " | " + " | ".join(shapes) + " |",
+                    "|---|" + "---|" * len(shapes)]
+            for label in dict.fromkeys(r["label"] for r in sel):
+                cells = {f"{r['p']}x{r['q']}": f"{r['median_us']:.1f} / {r['p90_us']:.1f}"
+                         for r in sel if r["label"] == label}
+                out.append(f"| {label} | " + " | ".join(cells.get(s, "") for s in shapes) + " |")
+            out.append("")
+        if skipped:
+            out += [f"Not timed (need a backend): {', '.join(skipped)}.", ""]
+        if recovery:
+            shapes = list(dict.fromkeys(f"{r['p']}x{r['q']}" for r in recovery))
+            out += [f"## recovery: relative error after 60 moves, median / worst draw "
+                    f"(fraction <= {tol:g})", "",
+                    "| estimator | " + " | ".join(shapes) + " |", "|---|" + "---|" * len(shapes)]
+            for label in dict.fromkeys(r["label"] for r in recovery):
+                cells = {f"{r['p']}x{r['q']}": f"{r['median']:.1e} / {r['worst']:.1e} "
+                         f"({r['pass']:.2f})" for r in recovery if r["label"] == label}
+                out.append(f"| {label} | " + " | ".join(cells.get(s, "") for s in shapes) + " |")
+        return "\n".join(out) + "\n"
