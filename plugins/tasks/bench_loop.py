@@ -31,6 +31,7 @@ reports it); they are logged, never asserted.
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import dataclass, field
 from typing import Any
@@ -148,8 +149,9 @@ class BenchLoopTask(Plugin):
         ]
         for label, (name, params) in ests.items():
             for p, q in c.shapes:
-                t = update_times_us(lambda: registry.create("estimator", name, **params), p, q,
-                                    n_updates=c.n_updates, warmup=c.warmup, seed=seed)
+                make = functools.partial(registry.create, "estimator", name, **params)
+                t = update_times_us(make, p, q, n_updates=c.n_updates, warmup=c.warmup,
+                                    seed=seed)
                 rows.append({"kind": "estimator", "label": label, "p": p, "q": q,
                              "median_us": float(np.median(t)),
                              "p90_us": float(np.percentile(t, 90))})
@@ -174,8 +176,8 @@ class BenchLoopTask(Plugin):
         if c.recovery:
             for label, (name, params) in ests.items():
                 for p, q in c.recovery_shapes:
-                    e = recovery_errors(lambda: registry.create("estimator", name, **params),
-                                        p, q, n_draws=c.recovery_draws, seed=seed)
+                    make = functools.partial(registry.create, "estimator", name, **params)
+                    e = recovery_errors(make, p, q, n_draws=c.recovery_draws, seed=seed)
                     rec = {"label": label, "p": p, "q": q, "median": float(np.median(e)),
                            "worst": float(np.max(e)), "pass": float(np.mean(e <= c.recovery_tol))}
                     recovery.append(rec)

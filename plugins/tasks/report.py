@@ -315,6 +315,7 @@ class ReportTask(Plugin):
             md += [fn(s.runs, tc), ""]
             n_sections += 1
             metrics[f"n_runs_{exp}"] = float(len(s.runs))
+        md += self._ranking(tc, metrics)
         md_path = out / "report.md"
         md_path.write_text("\n".join(md))
         self.files.insert(0, md_path)
@@ -325,6 +326,14 @@ class ReportTask(Plugin):
         ctx.set_tag("rodexp.report_dir", str(out))
         return {"n_sections": float(n_sections), "n_files": float(len(self.files)),
                 "report_s": time.perf_counter() - t0, **metrics}
+
+    # -- Ranking verdict (issue 15; the functions at the end of this module) ---------------
+    def _ranking(self, tc: ReportConfig, metrics: dict[str, float]) -> list[str]:
+        """The section "Ranking": is BFGS < DFP < SR1 < R1, by how much (paper_conditions)."""
+        text, m = _ranking_section(self, tc)
+        metrics.update(m)
+        return ["## Ranking: BFGS < DFP < SR1 < R1 where the estimator can matter", "", text,
+                ""]
 
     # -- Table 2 ---------------------------------------------------------------------------
     def _table2(self, runs: list[Any], tc: ReportConfig) -> str:
@@ -557,3 +566,185 @@ class ReportTask(Plugin):
         plt.close(fig)
         self.files.append(path)
         return f"![{name}]({name})"
+
+
+# == Ranking verdict (issue 15) ===============================================================
+# Does the paper's ranking BFGS < DFP < SR1 < R1 (steps to converge) hold, and by how much?
+# Read from the newest ``+experiment=paper_conditions`` sweep (its jobs' per-target metrics
+# ``target_steps`` and ``target_converged``, step = target index), with paired bootstrap
+# confidence intervals over the targets. Kept apart from the sections above: one method of
+# ReportTask (``_ranking``, called at the end of ``run``) and the pure functions below.
+
+RANKING_PRESET = "paper_conditions"
+RANKING_PAIRS = [("bfgs", "dfp"), ("dfp", "sr1"), ("sr1", "r1")]  # paper: each a < b
+RANKING_BOOT = 10000
+RANKING_SEED = 0
+
+
+def bootstrap_ci(stat: Any, data: Any, n_boot: int = RANKING_BOOT, seed: int = RANKING_SEED,
+                 level: float = 0.95) -> tuple[float, float, float]:
+    """(estimate, low, high): ``stat`` of ``data`` (rows = targets, resampled together, so
+    the columns stay paired) and its percentile bootstrap interval. ``stat`` maps an array
+    (B, n, ...) of resamples to (B,); an empty ``data`` gives NaNs."""
+    import numpy as np
+
+    data = np.asarray(data, dtype=float)
+    n = data.shape[0]
+    if n == 0:
+        return float("nan"), float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, n, size=(n_boot, n))
+    boots = np.asarray(stat(data[idx]), dtype=float)
+    est = float(np.asarray(stat(data[None]), dtype=float)[0])
+    a = (1.0 - level) / 2.0
+    return est, float(np.quantile(boots, a)), float(np.quantile(boots, 1.0 - a))
+
+
+def ranking_verdict(steps: dict[str, Any], converged: dict[str, Any], max_steps: float,
+                    n_boot: int = RANKING_BOOT, seed: int = RANKING_SEED) -> dict[str, Any]:
+    """Steps per estimator and the paper's ranking, with 95 % paired bootstrap intervals.
+
+    steps, converged: estimator name -> (n,) per-target arrays on the same targets. Per
+    estimator: success rate; median steps over all targets with a target that did not
+    converge counted as ``max_steps`` (censored); mean steps over the targets that every
+    ranked estimator (r1, sr1, dfp, bfgs, those present) converged on ("common"; for an
+    estimator outside the ranking, the common targets it converged on too). Per pair
+    (a, b) of ``RANKING_PAIRS``: the differences a - b of both, and ``order``: "<" when
+    the interval of the mean difference on common targets lies below 0, ">" above, "="
+    when it contains 0. ``holds``: every pair "<".
+    """
+    import numpy as np
+
+    names = list(steps)
+    n = min(len(np.asarray(steps[k])) for k in names)
+    S = {k: np.asarray(steps[k], dtype=float)[:n] for k in names}
+    C = {k: np.asarray(converged[k], dtype=float)[:n] > 0.5 for k in names}
+    cens = {k: np.where(C[k], S[k], float(max_steps)) for k in names}
+    ranked = [k for k in PAPER_ORDER if k in names]
+    common = np.all([C[k] for k in ranked], axis=0) if ranked else np.zeros(n, bool)
+    med = lambda x: np.median(x, axis=-1)  # noqa: E731
+    mean = lambda x: np.mean(x, axis=-1)  # noqa: E731
+    per: dict[str, dict[str, Any]] = {}
+    for k in names:
+        # an estimator outside the ranking (e.g. the oracle): the common targets it converged on
+        sel = common if k in ranked else common & C[k]
+        per[k] = {
+            "n_targets": n,
+            "success": bootstrap_ci(mean, C[k].astype(float), n_boot, seed),
+            "median_steps": bootstrap_ci(med, cens[k], n_boot, seed),
+            "mean_steps_common": bootstrap_ci(mean, S[k][sel], n_boot, seed),
+            "n_common": int(sel.sum()),
+        }
+    pairs = []
+    for a, b in RANKING_PAIRS:
+        if a not in names or b not in names:
+            continue
+        d_med = bootstrap_ci(lambda x: np.median(x[..., 0], axis=-1) - np.median(x[..., 1],
+                                                                                   axis=-1),
+                             np.stack([cens[a], cens[b]], axis=1), n_boot, seed)
+        d_mean = bootstrap_ci(lambda x: np.mean(x[..., 0] - x[..., 1], axis=-1),
+                              np.stack([S[a][common], S[b][common]], axis=1), n_boot, seed)
+        order = "<" if d_mean[2] < 0 else (">" if d_mean[1] > 0 else "=")
+        paper = PAPER_TABLE2[a][0] - PAPER_TABLE2[b][0]
+        pairs.append({"a": a, "b": b, "d_median": d_med, "d_mean_common": d_mean,
+                      "order": order, "paper": paper})
+    holds = bool(pairs) and len(pairs) == len(RANKING_PAIRS) and all(
+        p["order"] == "<" for p in pairs)
+    return {"per_estimator": per, "pairs": pairs, "n_common": int(common.sum()),
+            "holds": holds, "n_targets": n, "max_steps": float(max_steps)}
+
+
+def _ci(t: tuple[float, float, float], spec: str = ".1f") -> str:
+    est, lo, hi = t
+    if math.isnan(est):
+        return "-"
+    return f"{format(est, spec)} [{format(lo, spec)}, {format(hi, spec)}]"
+
+
+def _ranking_runs(client: Any, tc: ReportConfig) -> tuple[list[Any], str]:
+    """The job runs of the newest paper_conditions sweep (within ``parent_run_ids`` /
+    ``sweep_dir`` when given), oldest first, and where they came from."""
+    from rodexp import tracking
+
+    exp = client.get_experiment_by_name("deform")
+    if exp is None:
+        return [], "no deform experiment"
+    flt = (f"tags.{tracking.TAG_KIND} = 'job' and attributes.status = 'FINISHED' and "
+           f"tags.`{tracking.TAG_OVERRIDES}` LIKE '%experiment={RANKING_PRESET}%'")
+    runs = list(client.search_runs([exp.experiment_id], flt, max_results=tc.max_runs,
+                                   order_by=["attributes.start_time DESC"]))
+    parents = list(tc.parent_run_ids)
+    if tc.sweep_dir:
+        parent = tracking.read_parent(Path(tc.sweep_dir).expanduser())
+        if parent:
+            parents.append(parent)
+    if parents:
+        runs = [r for r in runs if r.data.tags.get("mlflow.parentRunId") in parents]
+        return _oldest_first(runs), "sweep(s) " + ", ".join(parents)
+    if not runs:
+        return [], f"no finished +experiment={RANKING_PRESET} job"
+    parent = runs[0].data.tags.get("mlflow.parentRunId")
+    runs = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == parent]
+    return _oldest_first(runs), f"newest {RANKING_PRESET} sweep: parent run {parent}"
+
+
+def _ranking_section(report: Any, tc: ReportConfig) -> tuple[str, dict[str, float]]:
+    """Markdown of the ranking verdict and its metrics (see ``ranking_verdict``)."""
+    import numpy as np
+
+    runs, source = _ranking_runs(report.client, tc)
+    if not runs:
+        return (f"_Skipped: {source}. Run `rodexp -m +experiment={RANKING_PRESET}` first._",
+                {})
+    groups = _group(runs, ["task.jacobian_init.method"])
+    text = [f"From {source}: {len(runs)} runs. Steps to converge per estimator over the "
+            "same targets; 95 % intervals from a paired bootstrap over the targets "
+            f"({RANKING_BOOT} resamples). Median: all targets, one that did not converge "
+            "counts as task.max_steps. Mean (common): over the targets that r1, sr1, dfp "
+            "and bfgs all converged on (the oracle: those it converged on too). Time: "
+            "median steps x 0.58 s, the paper's control period.", ""]
+    metrics: dict[str, float] = {}
+    rows_csv = []
+    for (j0,), group in groups.items():
+        steps, conv = {}, {}
+        max_steps = 300.0
+        for r in sorted(group, key=lambda r: _estimator_order((r.data.params.get(
+                "estimator.name", ""),))):
+            name = r.data.params.get("estimator.name", "?")
+            hist = {}
+            for key in ("target_steps", "target_converged"):
+                h = sorted(report.client.get_metric_history(r.info.run_id, key),
+                           key=lambda m: m.step)
+                hist[key] = np.array([m.value for m in h])
+            steps[name], conv[name] = hist["target_steps"], hist["target_converged"]
+            max_steps = _num(r.data.params.get("task.max_steps", max_steps))
+        v = ranking_verdict(steps, conv, max_steps)
+        header = ["estimator", "success rate", "median steps", "time at 0.58 s/step (s)",
+                  "mean steps (common)", "paper steps"]
+        rows = []
+        for name, p in v["per_estimator"].items():
+            paper = PAPER_TABLE2.get(name, (float("nan"),))[0]
+            rows.append([name, _ci(p["success"], ".2f"), _ci(p["median_steps"]),
+                         f"{p['median_steps'][0] * PAPER_STEP_S:.1f}",
+                         _ci(p["mean_steps_common"]), paper])
+            rows_csv.append([j0, name, *p["success"], *p["median_steps"],
+                             *p["mean_steps_common"]])
+        prow = [[f"{p['a']} - {p['b']}", _ci(p["d_median"]), _ci(p["d_mean_common"]),
+                 p["order"], p["paper"]] for p in v["pairs"]]
+        verdict = ("holds" if v["holds"] else "does not hold")
+        text += [f"### J0 from `{j0}` ({v['n_targets']} targets, {v['n_common']} converged by "
+                 "all four)", "",
+                 _md_table(header, rows, ["s", "s", "s", "s", "s", ".0f"]), "",
+                 _md_table(["pair", "difference of median steps", "mean difference (common)",
+                            "order", "paper"], prow, ["s", "s", "s", "s", "+.0f"]), "",
+                 f"**Verdict (J0 {j0}): BFGS < DFP < SR1 < R1 {verdict}.** " + "; ".join(
+                     f"{p['a']} {p['order']} {p['b']} by {p['d_mean_common'][0]:+.1f} steps "
+                     f"[{p['d_mean_common'][1]:+.1f}, {p['d_mean_common'][2]:+.1f}] "
+                     f"(paper {p['paper']:+.0f})" for p in v["pairs"]) + ".", ""]
+        metrics[f"ranking_holds_{j0}"] = float(v["holds"])
+    path = _write_csv(report.out / "ranking.csv",
+                      ["jacobian_init", "estimator", "success", "success_lo", "success_hi",
+                       "median_steps", "median_lo", "median_hi", "mean_common",
+                       "mean_common_lo", "mean_common_hi"], rows_csv)
+    report.files.append(path)
+    return "\n".join(text), metrics
