@@ -45,6 +45,59 @@ All four secant updates are homogeneous of degree 0 in the pair ``(u, y)``, so t
 evaluated on ``(u / |u|, y / |u|)``: no overflow for huge inputs and thresholds that do not
 depend on units.
 
+Which rectangular forms, and why (issue 15)
+-------------------------------------------
+Candidates compared (``tests/plugins/test_estimators.py``, ``rodexp task=bench_loop``):
+
+* Least-change secant updates in a weighted norm (Dennis & Moré 1977; Dennis & Schnabel
+  1983, ch. 8): ``min |(J_new - J) M^{-1/2}|_F`` subject to ``J_new u = y`` gives the
+  rank-one ``J + r (M u)^T / (u^T M u)`` for any SPD ``M (q, q)``; only the domain weight
+  matters for a rectangular J. ``M = I`` is R1 (Broyden's "good" update); Broyden's "bad"
+  update (Broyden 1965, the least change of an inverse model) written for J is
+  ``J + r (J^T y)^T / (y^T J u)``, i.e. ``M ~ J^T J``, the Gauss-Newton model. Every such
+  rule is secant and well typed for any p x q, but none is SR1, DFP or BFGS: their textbook
+  forms are rank two (DFP, BFGS) or use ``r`` as a covector (SR1), so none reduces to them.
+  Their recovery is governed by the conditioning of M: ``E_new = E (I - u (Mu)^T/(u^T Mu))``
+  contracts ``|E M^{-1/2}|_F``, fastest for ``M = I``.
+* SR1 / DFP / BFGS "where the symmetric structure exists". A p x q map has none: a symmetric
+  structure needs an identification of R^p with R^q. The Gauss-Newton model ``J^T J`` is
+  symmetric, but a quasi-Newton update of ``B ~ J^T J`` gives ``B u = J^T y``, not
+  ``J u = y``, and no J follows from B (only up to a rotation). At p = q the literal textbook
+  formulas apply to J itself, but they add symmetric corrections only (SR1, DFP) and so never
+  learn the skew part of a non-symmetric map (tested); BFGS's ``J u u^T J`` term is not even
+  well defined for non-symmetric J. So every J must be made symmetric in some frame: the
+  frame is the design choice. Its own polar frame makes the rule textbook for SPD J but
+  freezes the frame (``frame='polar'``, tested); the frame of the estimate relative to a
+  companion, ``F = A^+``, makes DFP collapse to R1 exactly (the core data pair becomes
+  ``(u, u)``). Kept: the frame of a companion R1 estimate (``frame='learned'``), in which the
+  true map *is* symmetric once the companion has converged.
+* The dynamic Broyden update of uncalibrated visual servoing (Piepmeier, McMurray & Lipkin
+  2004), ``J + (y - J u - (ds*/dt) dt) u^T W / (u^T W u)`` with an exponentially weighted
+  ``W`` (an RLS form), adds a term for a moving target. The targets here are constant
+  (ds*/dt = 0), where it is R1 (unweighted) or ``rls`` with forgetting (weighted), both
+  registered.
+
+What made the previous design (the same rules, ``tau = 0``) miss the recovery rule is not
+the frame: textbook DFP and BFGS themselves miss it on exactly symmetric SPD maps from SPD
+starts (6 x 6: 9 and 6 of 40 draws above 1e-2, tested), because they correct errors in
+weighted norms that are ill-conditioned along the directions of small curvature (Powell 1986,
+"How bad are the BFGS and DFP methods when the objective function is quadratic?"). PSB, the
+same variational problem in the Frobenius norm (Dennis & Moré 1977, Sec. 7), and SR1 (finite
+termination on a quadratic) do not. Hence the safeguard ``tau``: each step's pair is tested
+with the method's own cosine, and a pair that fails it gets a PSB step of the core instead
+(status ``updated_psb``, still exactly secant):
+
+* SR1: ``|r_c^T u| >= tau |r_c| |u|`` (Nocedal & Wright eq. 6.26 with r = tau; default 0.1);
+* DFP: ``c^T u >= tau |c| |u|`` (the curvature pair's angle; default 0.8);
+* BFGS: the same and ``u^T S_c u >= tau |S_c u| |u|`` (default 0.8).
+
+``tau = 0`` (the rules' default, ``estimator.tau=0`` for the plugins) is the previous design
+and the literal textbook rule in the frame. With the defaults the plugins hold the contract
+suite's recovery rule at 4 x 2, 3 x 3, 4 x 6 and 6 x 6, draw by draw, as R1 does (DFP 0.7
+instead of 0.8 already misses 2 of 40 at 6 x 6); on well-conditioned symmetric data they are
+the textbook formulas (tested). About 3 to 27 % of the steps of a 6 x 6 recovery are PSB
+steps for DFP and BFGS (6 to 11 % for SR1).
+
 Degenerate data (guards)
 ------------------------
 A rule returns ``J`` unchanged (the same object) and, with ``full_output=True``, a status:
@@ -95,6 +148,7 @@ __all__ = [
     "textbook_sr1",
     "textbook_dfp",
     "textbook_bfgs",
+    "textbook_psb",
     "DEFAULT_EPS",
     "DEFAULT_U_MIN",
 ]
@@ -721,6 +775,20 @@ def textbook_dfp(B: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:
     n = B.shape[0]
     L = np.eye(n) - g * np.outer(y, s)
     return L @ B @ L.T + g * np.outer(y, y)
+
+
+def textbook_psb(B: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Textbook PSB (Powell symmetric Broyden; Dennis & Moré 1977, eq. 7.6)::
+
+        B + (r s^T + s r^T) / (s^T s) - (r^T s) s s^T / (s^T s)^2,   r = y - B s
+
+    the least change of a symmetric B in the Frobenius norm with ``B_new s = y``. B (n, n).
+    Reference for tests only: no guards.
+    """
+    B, s, y = _square(B, s, y)
+    r = y - B @ s
+    ss = s @ s
+    return B + (np.outer(r, s) + np.outer(s, r)) / ss - (r @ s) * np.outer(s, s) / ss**2
 
 
 def textbook_bfgs(B: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:

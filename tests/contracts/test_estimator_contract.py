@@ -2,13 +2,19 @@
 
 Estimators that declare ``needs_backend = True`` (the finite-difference oracle) cannot run
 without a simulator and are skipped here; their own tests bind one. Estimators with
-``paper_literal = True`` reproduce the paper's formulas and need not reduce the residual.
+``paper_literal = True`` reproduce the paper's formulas and need not reduce the residual
+nor recover a map (``r1_paper``, ``sr1_paper`` and ``bfgs_paper`` equal R1, which does;
+``dfp_paper`` violates the secant condition and misses the recovery rule, e.g. 8 of 40
+draws at 4 x 6).
 """
+
+import functools
 
 import numpy as np
 import pytest
 
 from rodexp import registry
+from rodexp.plugins.estimators.benchmark import recovery_errors
 
 ESTIMATORS = registry.available("estimator")
 SHAPES = [(4, 2), (4, 6), (3, 3), (1, 2)]
@@ -89,3 +95,33 @@ def test_bad_J0_is_a_clear_error(estimator):
         estimator.reset(np.zeros(4))
     with pytest.raises(ValueError, match="finite"):
         estimator.reset(np.full((4, 2), np.nan))
+
+
+# ----------------------------------------------------------------------------- recovery
+
+RECOVERY_SHAPES = [(4, 2), (3, 3), (4, 6), (6, 6)]
+RECOVERY_DRAWS = 40
+RECOVERY_TOL = 1e-2
+
+
+@functools.cache
+def _n_recovered(name: str, p: int, q: int) -> int:
+    errs = recovery_errors(functools.partial(registry.create, "estimator", name), p, q,
+                           n_draws=RECOVERY_DRAWS, seed=2026)
+    return int(np.sum(errs <= RECOVERY_TOL))
+
+
+@pytest.mark.parametrize("name", ESTIMATORS)
+@pytest.mark.parametrize("p,q", RECOVERY_SHAPES)
+def test_recovers_a_random_linear_map_draw_by_draw(name, p, q):
+    """The recovery rule (issue 15): from the true map plus noise 0.3, after 60 random moves
+    of 1 cm, the relative error is <= 1e-2 in at least 95 % of 40 seeded draws, and in at
+    least as many draws as R1 (one draw of slack for rounding on other BLAS kernels)."""
+    cls = registry.get_class("estimator", name)
+    if getattr(cls, "needs_backend", False):
+        pytest.skip(f"estimator {name!r} needs a backend")
+    if getattr(cls, "paper_literal", False):
+        pytest.skip(f"{name!r} is a paper-literal formula: no recovery guarantee")
+    n_ok = _n_recovered(name, p, q)
+    assert n_ok >= 0.95 * RECOVERY_DRAWS, (name, p, q, n_ok)
+    assert n_ok >= _n_recovered("r1", p, q) - 1, (name, p, q, n_ok, _n_recovered("r1", p, q))

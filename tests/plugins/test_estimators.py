@@ -22,7 +22,7 @@ from rodexp.plugins.estimators.broyden import (
 from rodexp.plugins.estimators.rls import RLS
 from rodexp.plugins.estimators.updates import UpdateStatus
 
-SHAPES = [(4, 2), (4, 6), (3, 3)]
+SHAPES = [(4, 2), (4, 6), (3, 3), (6, 6)]
 SECANT_RULES = [updates.r1, updates.sr1, updates.dfp, updates.bfgs]
 QN_RULES = [updates.sr1, updates.dfp, updates.bfgs]
 TEXTBOOK = {
@@ -173,6 +173,8 @@ def run(estimator, J_true, J0, n_moves, rng):
 @pytest.mark.parametrize("name", ["r1", "sr1", "dfp", "bfgs", "rls"])
 @pytest.mark.parametrize("p,q", SHAPES)
 def test_recovers_a_constant_linear_map_in_60_moves(name, p, q):
+    # (from J0 = 0 and random J0; the contract suite's rule starts from the true map plus
+    # noise, 40 draws per shape)
     """Relative Frobenius error < 1e-2 after 60 random moves of 1 cm, from J0 = 0 and from
     random J0. For q = 6 even R1 only contracts the squared error by about (1 - 1/q) per
     random move, (5/6)^60 ~ 2e-5, so single trials can miss 1e-2 by chance (about 1 in 15
@@ -467,3 +469,166 @@ def test_plugin_accepts_a_config_instance():
     u, y = np.array([1.0, 0.0, 0.0]), np.array([2.0, 1.0, 0.0])
     J = est.update(u, y)
     np.testing.assert_allclose(J @ u - y, 0.5 * (u - y), atol=1e-12)
+
+
+# ----------------------------------------------------------------------------- safeguard
+
+
+def _symmetric_recovery(textbook, n, n_draws=40, seed=0):
+    """Textbook update of a symmetric B on an exactly symmetric SPD map S (the polar core
+    of a random map), from an SPD start near it; relative errors after 60 moves of 1 cm."""
+    errs = []
+    for d in range(n_draws):
+        rng = np.random.default_rng([seed, n, d])
+        A = rng.normal(size=(n, n))
+        S = updates.polar(A)[1]
+        B = updates.polar(A + 0.3 * rng.normal(size=(n, n)))[1]
+        for _ in range(60):
+            x = rng.normal(size=n)
+            u = 1e-2 * x / np.linalg.norm(x)
+            if np.linalg.norm(S @ u - B @ u) > 1e-13 * np.linalg.norm(S @ u):
+                B = textbook(B, u, S @ u)
+        errs.append(np.linalg.norm(B - S) / np.linalg.norm(S))
+    return np.array(errs)
+
+
+def test_textbook_dfp_and_bfgs_miss_the_recovery_rule_even_on_symmetric_maps():
+    """Why sr1/dfp/bfgs carry a safeguard (``tau``): on an exactly symmetric 6 x 6 SPD map,
+    from an SPD start, textbook DFP and BFGS miss 1e-2 after 60 random moves in many draws
+    (slow self-correction in their weighted norms when the map is ill-conditioned; Powell
+    1986), where PSB, the least change in the Frobenius norm, and SR1 do not."""
+    misses = {
+        f.__name__: int(np.sum(_symmetric_recovery(f, 6) > 1e-2))
+        for f in (updates.textbook_dfp, updates.textbook_bfgs, updates.textbook_psb,
+                  updates.textbook_sr1)
+    }
+    assert misses["textbook_dfp"] >= 5 and misses["textbook_bfgs"] >= 3, misses
+    assert misses["textbook_psb"] == 0 and misses["textbook_sr1"] == 0, misses
+
+
+@pytest.mark.parametrize("cls", [SR1, DFP, BFGS])
+def test_previous_design_tau0_is_kept_and_the_default_tau_recovers_better(cls):
+    """``tau=0`` is the previous design (no safeguard); at 6 x 6 it misses the recovery rule
+    for DFP and BFGS, the default tau does not (the contract suite holds the rule)."""
+    from rodexp.plugins.estimators.benchmark import recovery_errors
+
+    old = recovery_errors(lambda: cls(tau=0.0), 6, 6, n_draws=40, seed=0)
+    new = recovery_errors(cls, 6, 6, n_draws=40, seed=0)
+    assert np.sum(new <= 1e-2) >= 39
+    assert np.max(new) < 1e-2 and np.sum(old <= 1e-2) <= np.sum(new <= 1e-2)
+    if cls is not SR1:
+        assert np.sum(old <= 1e-2) <= 34, np.sort(old)[-8:]
+
+
+@pytest.mark.parametrize("rule", QN_RULES, ids=lambda f: f.__name__)
+def test_safeguard_falls_back_to_textbook_psb_and_keeps_the_secant_condition(rule):
+    """With Q = I and symmetric J, a step whose pair fails the method's cosine test at tau is
+    exactly textbook PSB (status ``updated_psb``); one that passes is exactly the textbook
+    method; the secant condition holds either way."""
+    rng = np.random.default_rng(21)
+    seen = set()
+    for _ in range(300):
+        n = int(rng.integers(2, 7))
+        A = rng.normal(size=(n, n))
+        J, u = A + A.T, rng.normal(size=n)
+        y = rng.normal(size=n)
+        J_new, status = rule(J, u, y, Q=np.eye(n), tau=0.5, full_output=True)
+        if status.skipped:
+            continue
+        seen.add(status)
+        ref = (updates.textbook_psb if status is UpdateStatus.FALLBACK else TEXTBOOK[rule])(
+            J, u, y)
+        np.testing.assert_allclose(J_new, ref, atol=1e-9 * np.linalg.norm(ref))
+        assert secant_error(J_new, u, y) < 1e-10
+    assert seen == {UpdateStatus.UPDATED, UpdateStatus.FALLBACK}
+
+
+@pytest.mark.parametrize("rule", QN_RULES, ids=lambda f: f.__name__)
+def test_plugin_default_tau_is_textbook_on_well_conditioned_symmetric_data(rule):
+    """The plugins' default tau changes nothing where the pair is well conditioned: SPD J
+    and B with condition numbers of a few, Q = I -> the textbook formula, never PSB."""
+    cls = {updates.sr1: SR1, updates.dfp: DFP, updates.bfgs: BFGS}[rule]
+    tau = cls.Config().tau
+    rng = np.random.default_rng(22)
+    n_textbook = 0
+    for _ in range(200):
+        n = int(rng.integers(2, 7))
+        J, B, u = spd(rng, n), spd(rng, n), rng.normal(size=n)
+        J_new, status = rule(J, u, B @ u, Q=np.eye(n), tau=tau, full_output=True)
+        if status is UpdateStatus.UPDATED:
+            n_textbook += 1
+            ref = TEXTBOOK[rule](J, u, B @ u)
+            np.testing.assert_allclose(J_new, ref, atol=1e-10 * np.linalg.norm(ref))
+    assert n_textbook >= (150 if rule is updates.sr1 else 190)
+
+
+@pytest.mark.parametrize("cls", [SR1, DFP, BFGS])
+@pytest.mark.parametrize("p,q", [(4, 2), (3, 3), (4, 6), (6, 6), (2, 5), (5, 1)])
+def test_fast_path_equals_the_general_path(cls, p, q):
+    """The plugins' fused learned-frame step equals companion R1 + polar frame + the general
+    rule (``_qn_body``) to rounding, status included, along 8-step trajectories."""
+    est = cls()
+    c = est.cfg
+    n_fast = 0
+    for d in range(25):
+        rng = np.random.default_rng([p, q, d])
+        J_true = rng.normal(size=(p, q))
+        J, A = J_true + 0.3 * rng.normal(size=(p, q)), J_true + 0.3 * rng.normal(size=(p, q))
+        for _ in range(8):
+            x = rng.normal(size=q)
+            u = 1e-2 * x / np.linalg.norm(x)
+            y = J_true @ u + 1e-4 * rng.normal(size=p)
+            fast = updates._learned_fast(cls._kind, J, A, u, y, c.eps, c.u_min, c.tau)
+            A2, _ = updates._r1(A, u, y, 1.0, c.u_min)
+            Q, k = updates._polar_Qk(A2)
+            J2, status = updates._qn_body(cls._kind, J, u, y, 1.0, c.eps, c.u_min, Q, c.tau, k)
+            if fast is not None:
+                n_fast += 1
+                assert fast[2] is status
+                np.testing.assert_allclose(fast[0], J2, rtol=0, atol=1e-12 * np.abs(J2).max())
+                np.testing.assert_allclose(fast[1], A2, rtol=0, atol=1e-12 * np.abs(A2).max())
+            J, A = J2, A2
+    assert n_fast >= 190
+
+
+def test_fast_path_declines_unusual_data_and_the_plugin_still_updates():
+    """Tiny, huge, exact or non-finite data: the fast path returns None and the plugin's
+    general path gives the documented status."""
+    J = np.arange(8.0).reshape(4, 2) / 8.0
+    for u, y in [(np.zeros(2), np.ones(4)), (np.full(2, 1e-300), np.ones(4)),
+                 (np.ones(2), J @ np.ones(2)), (np.ones(2), np.full(4, np.inf))]:
+        assert updates._learned_fast("bfgs", J, J, u, y, 1e-8, 1e-12, 0.8) is None
+    est = BFGS()
+    est.reset(J)
+    est.update(np.ones(2), J @ np.ones(2))
+    assert est.last_status is UpdateStatus.EXACT
+
+
+def test_paper_pinv_equals_numpy_pinv():
+    rng = np.random.default_rng(23)
+    for _ in range(300):
+        p, q = rng.integers(1, 7, size=2)
+        A = np.outer(rng.normal(size=p), rng.normal(size=q)) * 10.0 ** rng.uniform(-6, 6)
+        if rng.random() < 0.3:
+            A = rng.normal(size=(p, q))
+        ref = np.linalg.pinv(A, rcond=max(A.shape) * np.finfo(float).eps)
+        np.testing.assert_allclose(updates._pinv(A), ref, rtol=0, atol=1e-13 * np.abs(ref).max())
+    np.testing.assert_array_equal(updates._pinv(np.zeros((3, 2))), np.zeros((2, 3)))
+
+
+def test_rls_without_eigendecomposition_equals_the_clipped_form():
+    """The clip of P's eigenvalues is skipped when P is already inside [p_min, p_max]: the
+    result equals the always-clipped formula to rounding."""
+    rng = np.random.default_rng(24)
+    J, P = rng.normal(size=(4, 3)), 1e3 * np.eye(3)
+    for _ in range(50):
+        u, y = 1e-2 * rng.normal(size=3), rng.normal(size=4)
+        J_new, P_new = updates.rls(J, P, u, y, forgetting=0.95)
+        r = y - J @ u
+        k = P @ u / (0.95 + u @ P @ u)
+        P_ref = (P - np.outer(k, P @ u)) / 0.95
+        w, V = np.linalg.eigh(0.5 * (P_ref + P_ref.T))
+        P_ref = (V * np.clip(w, 0.0, 1e9)) @ V.T
+        np.testing.assert_allclose(J_new, J + np.outer(r, k), atol=1e-12)
+        np.testing.assert_allclose(P_new, P_ref, rtol=1e-10, atol=1e-10 * np.abs(P_ref).max())
+        J, P = J_new, P_new
