@@ -837,6 +837,20 @@ def _pinv(A: np.ndarray) -> np.ndarray:
     return (Vt[keep].T / sv[keep]) @ U[:, keep].T
 
 
+def _pinv_outer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``pinv(a b^T)`` (n, m) of the outer product of ``a`` (m,) and ``b`` (n,), in closed
+    form: ``b a^T / (|a|^2 |b|^2)``, or 0 when ``a b^T = 0``. MATLAB's ``pinv`` (and
+    :func:`_pinv`) give the same to rounding for every non-zero outer product, whose one
+    singular value ``|a| |b|`` is always above the tolerance (tested): the paper-literal
+    forms below are written with ``pinv`` of outer products, and this computes it without an
+    SVD."""
+    na, nb = _norm(a), _norm(b)
+    s = na * nb
+    if s == 0.0:
+        return np.zeros((b.shape[0], a.shape[0]))
+    return (b / (nb * s))[:, None] * (a / na)
+
+
 def r1_paper(J: np.ndarray, u: np.ndarray, y: np.ndarray, *, full_output: bool = False):
     """Paper eq. 4 as in the authors' code: ``J + (y - J u) u^T pinv(u^T u)``.
 
@@ -860,7 +874,7 @@ def sr1_paper(J: np.ndarray, u: np.ndarray, y: np.ndarray, *, full_output: bool 
 
     def f(J, u, y):
         r = y - J @ u
-        return J + np.outer(r, r) @ _pinv(np.outer(u, r))
+        return J + np.outer(r, r) @ _pinv_outer(u, r)  # pinv(u r^T)
 
     return _paper(J, u, y, f, full_output)
 
@@ -878,8 +892,7 @@ def dfp_paper(J: np.ndarray, u: np.ndarray, y: np.ndarray, *, full_output: bool 
 
     def f(J, u, y):
         r = y - J @ u
-        uyT = np.outer(u, y)
-        first = (np.outer(r, y) + np.outer(y, r)) @ _pinv(uyT)
+        first = (np.outer(r, y) + np.outer(y, r)) @ _pinv_outer(u, y)  # pinv(u y^T)
         # norm(u y^T) = |u| |y| (the 2-norm of an outer product; no SVD needed)
         return J + first - (y @ y) / (_norm(u) * _norm(y)) * np.outer(r, u)
 
@@ -898,7 +911,7 @@ def bfgs_paper(J: np.ndarray, u: np.ndarray, y: np.ndarray, *, full_output: bool
     def f(J, u, y):
         Ju = J @ u
         return (
-            J - np.outer(Ju, Ju) @ _pinv(np.outer(u, Ju)) + np.outer(y, y) @ _pinv(np.outer(u, y))
+            J - np.outer(Ju, Ju) @ _pinv_outer(u, Ju) + np.outer(y, y) @ _pinv_outer(u, y)
         )
 
     return _paper(J, u, y, f, full_output)

@@ -614,6 +614,13 @@ def test_paper_pinv_equals_numpy_pinv():
         ref = np.linalg.pinv(A, rcond=max(A.shape) * np.finfo(float).eps)
         np.testing.assert_allclose(updates._pinv(A), ref, rtol=0, atol=1e-13 * np.abs(ref).max())
     np.testing.assert_array_equal(updates._pinv(np.zeros((3, 2))), np.zeros((2, 3)))
+    for _ in range(300):  # the closed form for outer products, as the paper forms use it
+        p, q = rng.integers(1, 7, size=2)
+        a, b = rng.normal(size=p), rng.normal(size=q) * 10.0 ** rng.uniform(-100, 100)
+        ref = np.linalg.pinv(np.outer(a, b), rcond=max(p, q) * np.finfo(float).eps)
+        np.testing.assert_allclose(updates._pinv_outer(a, b), ref, rtol=0,
+                                   atol=1e-13 * np.abs(ref).max())
+    np.testing.assert_array_equal(updates._pinv_outer(np.zeros(3), np.ones(2)), np.zeros((2, 3)))
 
 
 def test_rls_without_eigendecomposition_equals_the_clipped_form():
