@@ -15,6 +15,8 @@ import numpy as np
 from rodexp.interfaces import Plugin
 from rodexp.plugins.estimators.updates import UpdateStatus, check_shapes
 
+_SKIPPED = frozenset(s for s in UpdateStatus if s.skipped)
+
 
 class EstimatorBase(Plugin):
     """Base of the estimator plugins; subclasses implement ``_step(J, u, y) -> (J, status)``.
@@ -24,8 +26,9 @@ class EstimatorBase(Plugin):
 
     paper_literal: bool = False
     _finite_steps: bool = False
-    """True when ``_step`` always returns a finite float array of J's shape (the update
-    rules' guarantee), so that ``update`` need not re-check its own J_ next time."""
+    """True when ``_step`` always returns a finite float array of J's shape that nothing
+    else holds (J itself or a new array: the update rules' guarantee), so that ``update``
+    neither copies nor re-checks it."""
 
     def __init__(self, cfg: Any = None, **params: Any) -> None:
         super().__init__(cfg, **params)
@@ -71,13 +74,17 @@ class EstimatorBase(Plugin):
             J, u, y = check_shapes(J, u, y)
         J_new, status = self._step(J, u, y)
         self.n_updates += 1
-        if status.skipped:
+        if status in _SKIPPED:
             self.n_skipped += 1
         self.last_status = status
-        J_new = np.array(J_new, dtype=float, copy=True)
-        self.J_ = J_new
-        if self._finite_steps or (J_new.shape == J.shape and np.isfinite(J_new).all()):
-            self._J_checked = J_new
+        if self._finite_steps:
+            # the update rules return J itself (kept as it is) or a new array: no copy
+            self.J_ = self._J_checked = J_new
+        else:
+            J_new = np.array(J_new, dtype=float, copy=True)
+            self.J_ = J_new
+            if J_new.shape == J.shape and np.isfinite(J_new).all():
+                self._J_checked = J_new
         return J_new.copy()
 
     @property

@@ -1,9 +1,16 @@
 """Broyden-class estimators (paper eq. 4-7): R1, SR1, DFP, BFGS and their paper-literal forms.
 
 Thin stateful plugins around the pure rules in :mod:`rodexp.plugins.estimators.updates`,
-whose docstrings give the formulas. Registered as estimators ``r1``, ``sr1``, ``dfp``,
-``bfgs`` (well-defined rectangular secant updates) and ``r1_paper``, ``sr1_paper``,
-``dfp_paper``, ``bfgs_paper`` (eq. 4-7 with pinv as in the authors' MATLAB code).
+whose docstrings give the formulas and the comparison behind them. Registered as estimators
+``r1``, ``sr1``, ``dfp``, ``bfgs`` (well-defined rectangular secant updates: R1, and
+SR1 / DFP / BFGS of the symmetric core in the frame of a companion R1 estimate, with a PSB
+safeguard ``tau``) and ``r1_paper``, ``sr1_paper``, ``dfp_paper``, ``bfgs_paper`` (eq. 4-7
+with pinv as in the authors' MATLAB code). ``sr1``, ``dfp``, ``bfgs`` with ``tau=0`` are the
+previous design, kept for the side-by-side comparison.
+
+With ``frame='learned'`` and ``step=1`` a step takes the fused fast path
+``updates._learned_fast`` (equal to the general path to rounding, tested) and falls back to
+the general path whenever the data are unusual.
 """
 
 from __future__ import annotations
@@ -48,6 +55,10 @@ class QuasiNewtonConfig(SecantConfig):
     ``polar``: Q = polar factor of the current J (textbook for SPD J, but the frame never
     moves: cannot learn a Jacobian whose frame differs from J0's); ``identity``: Q = I
     (p = q only; the literal textbook formulas, which keep a symmetric J symmetric).
+    tau: the safeguard, in [0, 1): a step whose pair fails the method's cosine test at tau
+    is a PSB step of the core (status ``updated_psb``; ``updates`` module docstring, "Which
+    rectangular forms, and why"). 0 = no safeguard: the previous design, and the literal
+    textbook rule in the frame. Defaults: SR1 0.1, DFP and BFGS 0.8.
     """
 
     frame: str = "learned"

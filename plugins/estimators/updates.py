@@ -501,7 +501,7 @@ def _learned_fast(kind, J, A, u, y, eps, u_min, tau):
     ``_polar_Qk``, ``_qn_body``), which it equals to rounding (tested).
 
     The same formulas in fewer NumPy calls, with ``P_D = I``: ``S = sym(C)``, ``c = Q^T y``,
-    ``r_c = c - S u``, ``r_perp = (I - Q Q^T)(y - J u) = (y - J u) - Q (c - C u)`` and
+    ``r_c = c - S u``, ``r_perp = (I - Q Q^T)(y - J u)`` and
     ``J_new = J + Q (S - C + dS) + r_perp w^T`` (``J_pre = J + Q (S - C)``).
     """
     ss_u = float(u @ u)
@@ -521,7 +521,8 @@ def _learned_fast(kind, J, A, u, y, eps, u_min, tau):
         if not (ss_rA < 1e280 and ss_yh < 1e280):
             return None
         n_yh = math.sqrt(ss_yh)
-        if math.sqrt(ss_rA) <= 4.0 * _EPS_MACH * (n_yh + math.sqrt(float(Au @ Au))):
+        n_rA = math.sqrt(ss_rA)
+        if n_rA <= 4.0 * _EPS_MACH * (2.0 * n_yh + n_rA):  # |A u| <= |y| + |r|: near exact
             return None
         A_new = A + rA[:, None] * uh
         # the frame: polar factor of A_new (``_polar_Qk``) of full rank min(p, q)
@@ -538,9 +539,10 @@ def _learned_fast(kind, J, A, u, y, eps, u_min, tau):
             S = 0.5 * (C + C.T)
             Su = S @ uh
             rc = c - Su
-            r_perp = (yh - J @ uh) - Q @ (c - C @ uh)
+            g = yh - J @ uh
+            r_perp = g - Q @ (QT @ g)  # (I - Q Q^T)(y - J u)
             ss_rp = float(r_perp @ r_perp)
-            J_base = J + Q @ (S - C)  # J_pre
+            M = S - C  # J_pre = J + Q M
         else:  # p < q: Q Q^T = I, so J = Q C, J_pre = Q S and r_perp = 0
             V = Vt.T
             Sk = Vt @ (0.5 * (C + C.T)) @ V  # (p, p): S = V Sk V^T
@@ -558,7 +560,7 @@ def _learned_fast(kind, J, A, u, y, eps, u_min, tau):
             S = S + mu * (_eye(q) - V @ Vt)  # S_c, the completed core
             r_perp = None
             ss_rp = 0.0
-            J_base = Q @ S  # = J_pre (Q kills the completion)
+            M = S - C  # J_pre = J + Q M = Q S (Q kills the completion)
         ss_rc = float(rc @ rc)
         ss_c = float(c @ c)
         nr2 = ss_rc + ss_rp
@@ -604,7 +606,7 @@ def _learned_fast(kind, J, A, u, y, eps, u_min, tau):
         if dS is None:  # PSB: (r_c u^T + u r_c^T) - (r_c^T u) u u^T, |u| = 1
             dS = rc[:, None] * uh + uh[:, None] * rc - float(rc @ uh) * (uh[:, None] * uh)
             w = uh
-        J_new = J_base + Q @ dS
+        J_new = J + Q @ (M + dS)
         if r_perp is not None:
             J_new += r_perp[:, None] * w
         if not math.isfinite(float(J_new.sum())):
