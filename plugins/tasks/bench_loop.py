@@ -31,6 +31,7 @@ reports it); they are logged, never asserted.
 
 from __future__ import annotations
 
+import difflib
 import functools
 import os
 from dataclasses import dataclass, field
@@ -80,8 +81,13 @@ class BenchLoopConfig:
             raise ValueError("recovery_draws must be >= 1 and recovery_tol > 0")
         for kind in ("estimator", "controller"):
             names = self.estimators if kind == "estimator" else self.controllers
+            known = registry.available(kind)
             for n in names:
-                registry.get_class(kind, n)  # unknown name: RegistryError with did-you-mean
+                if n not in known:
+                    close = difflib.get_close_matches(str(n), known, n=1)
+                    hint = f" (did you mean {close[0]!r}?)" if close else ""
+                    raise ValueError(f"{kind}s: unknown {kind} {n!r}{hint}; registered: "
+                                     f"{', '.join(known)}")
         for label, spec in self.variants.items():
             if "name" not in spec:
                 raise ValueError(f"variants.{label}: needs a 'name' (the plugin to configure)")

@@ -694,8 +694,8 @@ def _ranking_section(report: Any, tc: ReportConfig) -> tuple[str, dict[str, floa
 
     runs, source = _ranking_runs(report.client, tc)
     if not runs:
-        return (f"_Skipped: {source}. Run `rodexp -m +experiment={RANKING_PRESET}` first._",
-                {})
+        return (f"_Not available: {source}. Run `rodexp -m +experiment={RANKING_PRESET}` "
+                "first._", {})
     groups = _group(runs, ["task.jacobian_init.method"])
     text = [f"From {source}: {len(runs)} runs. Steps to converge per estimator over the "
             "same targets; 95 % intervals from a paired bootstrap over the targets "

@@ -62,7 +62,7 @@ def test_bench_loop_config_errors_name_the_problem():
         registry.create("task", "bench_loop", shapes=[[4]])
     with pytest.raises(ValueError, match="variants.x: 'nope' is neither"):
         registry.create("task", "bench_loop", variants={"x": {"name": "nope"}})
-    with pytest.raises(LookupError, match="bfgs"):
+    with pytest.raises(ValueError, match="unknown estimator 'bfsg' \\(did you mean 'bfgs'"):
         registry.create("task", "bench_loop", estimators=["bfsg"])
 
 
