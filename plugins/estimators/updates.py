@@ -68,9 +68,15 @@ Candidates compared (``tests/plugins/test_estimators.py``, ``rodexp task=bench_l
   well defined for non-symmetric J. So every J must be made symmetric in some frame: the
   frame is the design choice. Its own polar frame makes the rule textbook for SPD J but
   freezes the frame (``frame='polar'``, tested); the frame of the estimate relative to a
-  companion, ``F = A^+``, makes DFP collapse to R1 exactly (the core data pair becomes
-  ``(u, u)``). Kept: the frame of a companion R1 estimate (``frame='learned'``), in which the
-  true map *is* symmetric once the companion has converged.
+  companion R1 estimate A, ``G = A, F = A^+``, makes DFP collapse to R1 (exactly for
+  p >= q: the core's data pair becomes ``(u, u)``). Kept: the polar frame of a companion R1
+  estimate (``frame='learned'``), in which the true map *is* symmetric once the companion
+  has converged.
+
+  Measured (40 draws per shape, the contract suite's rule, ``tau = 0``; fraction of draws
+  <= 1e-2): bad Broyden 40/25/0/0 of 40 at 4 x 2 / 3 x 3 / 4 x 6 / 6 x 6; DFP with Q = I
+  (3 x 3, 6 x 6) and with its own polar frame: 0 or 1 of 40 (diverging); DFP in the
+  relative frame: as R1; the kept frame: see below.
 * The dynamic Broyden update of uncalibrated visual servoing (Piepmeier, McMurray & Lipkin
   2004), ``J + (y - J u - (ds*/dt) dt) u^T W / (u^T W u)`` with an exponentially weighted
   ``W`` (an RLS form), adds a term for a moving target. The targets here are constant
