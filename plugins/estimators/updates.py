@@ -551,12 +551,14 @@ def _learned_fast(kind, J, A, u, y, eps, u_min, tau):
             M = S - C  # J_pre = J + Q M
         else:  # p < q: Q Q^T = I, so J = Q C, J_pre = Q S and r_perp = 0
             V = Vt.T
-            Sk = Vt @ (0.5 * (C + C.T)) @ V  # (p, p): S = V Sk V^T
-            _, svk, _, info = _lapack.dgesdd(Sk, compute_uv=0)
+            Sk = Vt @ (0.5 * (C + C.T)) @ V  # (p, p) symmetric: S = V Sk V^T
+            # S's non-zero singular values: |eigenvalues| of Sk (symmetric eigensolver)
+            w, _, info = _lapack.dsyevd(Sk, compute_v=0)
+            svk = sorted((abs(x) for x in w.tolist()), reverse=True)
             if info != 0 or not svk[0] > 0.0:
                 return None
-            tol = q * _EPS_MACH * float(svk[0])
-            logs = [math.log(x) for x in svk.tolist() if x > tol]
+            tol = q * _EPS_MACH * svk[0]
+            logs = [math.log(x) for x in svk if x > tol]
             mu = math.exp(sum(logs) / len(logs))
             S = V @ (Sk @ Vt)
             u_perp = uh - V @ (Vt @ uh)
