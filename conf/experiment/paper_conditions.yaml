@@ -31,6 +31,9 @@ backend:
   layout: paper_sim
 features:
   p: 4
+controller:
+  constraints: none           # the paper's closed form (eq. 34): with the QP and this large
+                              # step box every target ended on a wrong branch (measured)
 task:
   n_targets: 100
   target_seed: 2021
