@@ -13,5 +13,5 @@ recovery: true
 recovery_shapes: [[4, 2], [3, 3], [4, 6], [6, 6]]
 recovery_draws: 40
 recovery_tol: 0.01
-variants: {}            # e.g. {sr1_tau0: {name: sr1, tau: 0.0}}: the previous SR1 design beside
+variants: {}            # e.g. "++task.variants={sr1_tau0: {name: sr1, tau: 0.0}}": the previous SR1 beside
 seed: null              # null: the run's seed

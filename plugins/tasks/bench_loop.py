@@ -1,7 +1,7 @@
 """Task ``bench_loop``: the cost of the control step's plugins, and estimator recovery.
 
     rodexp task=bench_loop
-    rodexp task=bench_loop "task.variants={sr1_tau0: {name: sr1, tau: 0.0}}"
+    rodexp task=bench_loop "++task.variants={sr1_tau0: {name: sr1, tau: 0.0}}"
 
 1. Cost. For every registered estimator (``estimators``; empty = all, except those that
    need a backend, such as the finite-difference ``oracle``, whose cost is the simulator's)
