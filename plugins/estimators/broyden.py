@@ -1,9 +1,16 @@
 """Broyden-class estimators (paper eq. 4-7): R1, SR1, DFP, BFGS and their paper-literal forms.
 
 Thin stateful plugins around the pure rules in :mod:`rodexp.plugins.estimators.updates`,
-whose docstrings give the formulas. Registered as estimators ``r1``, ``sr1``, ``dfp``,
-``bfgs`` (well-defined rectangular secant updates) and ``r1_paper``, ``sr1_paper``,
-``dfp_paper``, ``bfgs_paper`` (eq. 4-7 with pinv as in the authors' MATLAB code).
+whose docstrings give the formulas and the comparison behind them. Registered as estimators
+``r1``, ``sr1``, ``dfp``, ``bfgs`` (well-defined rectangular secant updates: R1, and
+SR1 / DFP / BFGS of the symmetric core in the frame of a companion R1 estimate, with a PSB
+safeguard ``tau``) and ``r1_paper``, ``sr1_paper``, ``dfp_paper``, ``bfgs_paper`` (eq. 4-7
+with pinv as in the authors' MATLAB code). ``sr1``, ``dfp``, ``bfgs`` with ``tau=0`` are the
+previous design, kept for the side-by-side comparison.
+
+With ``frame='learned'`` and ``step=1`` a step takes the fused fast path
+``updates._learned_fast`` (equal to the general path to rounding, tested) and falls back to
+the general path whenever the data are unusual.
 """
 
 from __future__ import annotations
@@ -48,12 +55,19 @@ class QuasiNewtonConfig(SecantConfig):
     ``polar``: Q = polar factor of the current J (textbook for SPD J, but the frame never
     moves: cannot learn a Jacobian whose frame differs from J0's); ``identity``: Q = I
     (p = q only; the literal textbook formulas, which keep a symmetric J symmetric).
+    tau: the safeguard, in [0, 1): a step whose pair fails the method's cosine test at tau
+    is a PSB step of the core (status ``updated_psb``; ``updates`` module docstring, "Which
+    rectangular forms, and why"). 0 = no safeguard: the previous design, and the literal
+    textbook rule in the frame. Defaults: SR1 0.1, DFP and BFGS 0.8.
     """
 
     frame: str = "learned"
+    tau: float = 0.0
 
     def validate(self) -> None:
         super().validate()
+        if not (0.0 <= self.tau < 1.0):
+            raise ValueError(f"tau must be in [0, 1), got {self.tau}")
         if self.frame not in FRAMES:
             raise ValueError(f"frame must be one of {', '.join(FRAMES)}, got {self.frame!r}")
 
@@ -89,26 +103,45 @@ class _QuasiNewton(EstimatorBase):
             )
         self.A_ = J0.copy()
 
-    def _frame(self, J: np.ndarray, u: np.ndarray, y: np.ndarray) -> np.ndarray | None:
+    def _frame(self, J: np.ndarray, u: np.ndarray, y: np.ndarray):
+        """``(Q, k)``: the frame (p, q) and its rank, or ``(None, None)`` for polar(J)."""
         c = self.cfg
         if c.frame == "identity":
-            return updates._eye(J.shape[0])
+            return updates._eye(J.shape[0]), J.shape[0]
         if c.frame == "polar":
-            return None
+            return None, None
         # A_ is finite (started at the checked J0; r1 never returns non-finite values)
         self.A_, _ = updates._r1(self.A_, u, y, 1.0, c.u_min)
-        return updates._polar_Q(self.A_)
+        return updates._polar_Qk(self.A_)
 
     def _step(self, J, u, y):
         c = self.cfg
-        Q = self._frame(J, u, y)  # a valid frame by construction: no need to re-check it
+        if c.frame == "learned" and c.step == 1.0:
+            out = updates._learned_fast(type(self)._kind, J, self.A_, u, y, c.eps, c.u_min,
+                                        c.tau)
+            if out is not None:
+                J_new, self.A_, status = out
+                return J_new, status
+        Q, k = self._frame(J, u, y)  # a valid frame by construction: no need to re-check it
         return updates._quasi_newton_checked(
-            type(self)._kind, J, u, y, c.step, c.eps, c.u_min, Q
+            type(self)._kind, J, u, y, c.step, c.eps, c.u_min, Q, c.tau, k
         )
+
+
+@dataclass
+class SR1Config(QuasiNewtonConfig):
+    tau: float = 0.1
+
+
+@dataclass
+class RankTwoConfig(QuasiNewtonConfig):
+    tau: float = 0.8
 
 
 class SR1(_QuasiNewton):
     """Symmetric rank-one update for rectangular J (eq. 5), see ``updates.sr1``."""
+
+    Config = SR1Config
 
     _rule = staticmethod(updates.sr1)
     _kind = "sr1"
@@ -117,12 +150,16 @@ class SR1(_QuasiNewton):
 class DFP(_QuasiNewton):
     """DFP rank-two update for rectangular J (eq. 7), see ``updates.dfp``."""
 
+    Config = RankTwoConfig
+
     _rule = staticmethod(updates.dfp)
     _kind = "dfp"
 
 
 class BFGS(_QuasiNewton):
     """BFGS rank-two update for rectangular J (eq. 6), see ``updates.bfgs``."""
+
+    Config = RankTwoConfig
 
     _rule = staticmethod(updates.bfgs)
     _kind = "bfgs"

@@ -45,6 +45,65 @@ All four secant updates are homogeneous of degree 0 in the pair ``(u, y)``, so t
 evaluated on ``(u / |u|, y / |u|)``: no overflow for huge inputs and thresholds that do not
 depend on units.
 
+Which rectangular forms, and why (issue 15)
+-------------------------------------------
+Candidates compared (``tests/plugins/test_estimators.py``, ``rodexp task=bench_loop``):
+
+* Least-change secant updates in a weighted norm (Dennis & Moré 1977; Dennis & Schnabel
+  1983, ch. 8): ``min |(J_new - J) M^{-1/2}|_F`` subject to ``J_new u = y`` gives the
+  rank-one ``J + r (M u)^T / (u^T M u)`` for any SPD ``M (q, q)``; only the domain weight
+  matters for a rectangular J. ``M = I`` is R1 (Broyden's "good" update); Broyden's "bad"
+  update (Broyden 1965, the least change of an inverse model) written for J is
+  ``J + r (J^T y)^T / (y^T J u)``, i.e. ``M ~ J^T J``, the Gauss-Newton model. Every such
+  rule is secant and well typed for any p x q, but none is SR1, DFP or BFGS: their textbook
+  forms are rank two (DFP, BFGS) or use ``r`` as a covector (SR1), so none reduces to them.
+  Their recovery is governed by the conditioning of M: ``E_new = E (I - u (Mu)^T/(u^T Mu))``
+  contracts ``|E M^{-1/2}|_F``, fastest for ``M = I``.
+* SR1 / DFP / BFGS "where the symmetric structure exists". A p x q map has none: a symmetric
+  structure needs an identification of R^p with R^q. The Gauss-Newton model ``J^T J`` is
+  symmetric, but a quasi-Newton update of ``B ~ J^T J`` gives ``B u = J^T y``, not
+  ``J u = y``, and no J follows from B (only up to a rotation). At p = q the literal textbook
+  formulas apply to J itself, but they add symmetric corrections only (SR1, DFP) and so never
+  learn the skew part of a non-symmetric map (tested); BFGS's ``J u u^T J`` term is not even
+  well defined for non-symmetric J. So every J must be made symmetric in some frame: the
+  frame is the design choice. Its own polar frame makes the rule textbook for SPD J but
+  freezes the frame (``frame='polar'``, tested); the frame of the estimate relative to a
+  companion R1 estimate A, ``G = A, F = A^+``, makes DFP collapse to R1 (exactly for
+  p >= q: the core's data pair becomes ``(u, u)``). Kept: the polar frame of a companion R1
+  estimate (``frame='learned'``), in which the true map *is* symmetric once the companion
+  has converged.
+
+  Measured (40 draws per shape, the contract suite's rule, ``tau = 0``; fraction of draws
+  <= 1e-2): bad Broyden 40/25/0/0 of 40 at 4 x 2 / 3 x 3 / 4 x 6 / 6 x 6; DFP with Q = I
+  (3 x 3, 6 x 6) and with its own polar frame: 0 or 1 of 40 (diverging); DFP in the
+  relative frame: as R1; the kept frame: see below.
+* The dynamic Broyden update of uncalibrated visual servoing (Piepmeier, McMurray & Lipkin
+  2004), ``J + (y - J u - (ds*/dt) dt) u^T W / (u^T W u)`` with an exponentially weighted
+  ``W`` (an RLS form), adds a term for a moving target. The targets here are constant
+  (ds*/dt = 0), where it is R1 (unweighted) or ``rls`` with forgetting (weighted), both
+  registered.
+
+What made the previous design (the same rules, ``tau = 0``) miss the recovery rule is not
+the frame: textbook DFP and BFGS themselves miss it on exactly symmetric SPD maps from SPD
+starts (6 x 6: 9 and 6 of 40 draws above 1e-2, tested), because they correct errors in
+weighted norms that are ill-conditioned along the directions of small curvature (Powell 1986,
+"How bad are the BFGS and DFP methods when the objective function is quadratic?"). PSB, the
+same variational problem in the Frobenius norm (Dennis & Moré 1977, Sec. 7), and SR1 (finite
+termination on a quadratic) do not. Hence the safeguard ``tau``: each step's pair is tested
+with the method's own cosine, and a pair that fails it gets a PSB step of the core instead
+(status ``updated_psb``, still exactly secant):
+
+* SR1: ``|r_c^T u| >= tau |r_c| |u|`` (Nocedal & Wright eq. 6.26 with r = tau; default 0.1);
+* DFP: ``c^T u >= tau |c| |u|`` (the curvature pair's angle; default 0.8);
+* BFGS: the same and ``u^T S_c u >= tau |S_c u| |u|`` (default 0.8).
+
+``tau = 0`` (the rules' default, ``estimator.tau=0`` for the plugins) is the previous design
+and the literal textbook rule in the frame. With the defaults the plugins hold the contract
+suite's recovery rule at 4 x 2, 3 x 3, 4 x 6 and 6 x 6, draw by draw, as R1 does (DFP 0.7
+instead of 0.8 already misses 2 of 40 at 6 x 6); on well-conditioned symmetric data they are
+the textbook formulas (tested). About 3 to 27 % of the steps of a 6 x 6 recovery are PSB
+steps for DFP and BFGS (6 to 11 % for SR1).
+
 Degenerate data (guards)
 ------------------------
 A rule returns ``J`` unchanged (the same object) and, with ``full_output=True``, a status:
@@ -95,6 +154,7 @@ __all__ = [
     "textbook_sr1",
     "textbook_dfp",
     "textbook_bfgs",
+    "textbook_psb",
     "DEFAULT_EPS",
     "DEFAULT_U_MIN",
 ]
@@ -113,6 +173,7 @@ class UpdateStatus(StrEnum):
     """What an update did. ``skipped`` statuses leave ``J`` unchanged."""
 
     UPDATED = "updated"
+    FALLBACK = "updated_psb"
     EXACT = "exact"
     SMALL_U = "skipped_small_u"
     DEGENERATE = "skipped_degenerate"
@@ -252,10 +313,15 @@ def _svd_rank(J, rtol=None):
 
 def _polar_Q(J: np.ndarray) -> np.ndarray:
     """The polar factor Q of a finite float (p, q) array: ``polar(J)[0]`` without S."""
+    return _polar_Qk(J)[0]
+
+
+def _polar_Qk(J: np.ndarray) -> tuple[np.ndarray, int]:
+    """``(Q, k)``: the polar factor of a finite float (p, q) array and its rank k."""
     U, _, Vt, k = _svd_rank(J)
     if k == Vt.shape[0]:
-        return U @ Vt
-    return U[:, :k] @ Vt[:k]
+        return U @ Vt, k
+    return U[:, :k] @ Vt[:k], k
 
 
 def _identification(J: np.ndarray, Q: np.ndarray | None):
@@ -316,29 +382,47 @@ def _r1(J, u, y, step, u_min):
 # ----------------------------------------------------------------------------- SR1, DFP, BFGS
 
 
-def _quasi_newton(kind, J, u, y, step, eps, u_min, Q, full_output):
+def _quasi_newton(kind, J, u, y, step, eps, u_min, Q, full_output, tau=0.0):
     """Shared body of ``sr1``, ``dfp``, ``bfgs``; see the module docstring."""
     _check_step(step)
+    if not (0.0 <= tau < 1.0):
+        raise ValueError(f"tau must be in [0, 1), got {tau}")
     J, u, y = check_shapes(J, u, y)
     Q, _ = _identification(J, Q)
-    J_new, status = _quasi_newton_checked(kind, J, u, y, step, eps, u_min, Q)
+    J_new, status = _quasi_newton_checked(kind, J, u, y, step, eps, u_min, Q, tau)
     return (J_new, status) if full_output else J_new
 
 
-def _quasi_newton_checked(kind, J, u, y, step, eps, u_min, Q):
-    """``_quasi_newton`` on checked arrays and a valid frame ``Q`` (p, q), or None for the
-    polar factor of J: ``(J_new, status)``."""
+def _quasi_newton_checked(kind, J, u, y, step, eps, u_min, Q, tau=0.0, k=None):
+    """``_quasi_newton`` on checked arrays and a valid frame ``Q`` (p, q) of rank ``k`` (None:
+    not known), or ``Q = None`` for the polar factor of J: ``(J_new, status)``."""
     with np.errstate(all="ignore"):
         if Q is None:
-            Q = _polar_Q(J)
-        out = _qn_body(kind, J, u, y, step, eps, u_min, Q)
+            Q, k = _polar_Qk(J)
+        out = _qn_body(kind, J, u, y, step, eps, u_min, Q, tau, k)
     J_new, status = out
-    if status is UpdateStatus.UPDATED and not np.isfinite(J_new).all():
+    if not status.skipped and status is not UpdateStatus.EXACT and not np.isfinite(J_new).all():
         return J, UpdateStatus.NONFINITE
     return out
 
 
-def _qn_body(kind, J, u, y, step, eps, u_min, Q):
+def _ill_conditioned(kind, A, s, ya, tau, ns, n_ya):
+    """True when the pair ``(s, ya)`` fails the method's conditioning test at level ``tau``
+    (cosines, see ``sr1`` / ``dfp`` / ``bfgs``): the step is then a PSB step."""
+    if kind == "sr1":
+        rr = ya - A @ s
+        return not abs(float(rr @ s)) >= tau * _norm(rr) * ns
+    if not float(ya @ s) >= tau * n_ya * ns:
+        return True
+    if kind == "bfgs":
+        As = A @ s
+        return not float(s @ As) >= tau * _norm(As) * ns
+    return False
+
+
+def _qn_body(kind, J, u, y, step, eps, u_min, Q, tau=0.0, k=None):
+    """See the module docstring. ``k``: the rank of the frame Q if known (``k == q``, a
+    frame of full column rank, makes ``P_D = I``: no completion and a shorter path)."""
     data, status = _normalised(J, u, y, u_min)
     if data is None:
         return J, status
@@ -346,33 +430,26 @@ def _qn_body(kind, J, u, y, step, eps, u_min, Q):
     q = J.shape[1]
     QT = Q.T
     C = QT @ J
-    P_D = QT @ Q
-    S = P_D @ (0.5 * (C + C.T)) @ P_D
-    J_pre = J + Q @ (S - C)  # = Q S + (I - Q Q^T) J; = J when Q^T J = S
-    Jpu = J_pre @ uh
-    r = yh - Jpu
-    if math.isfinite(float(S.sum())) or np.isfinite(S).all():
-        _, sv, _, info = _lapack.dgesdd(S, compute_uv=0)  # = np.linalg.svd(S, compute_uv=False)
-        if info != 0:
-            sv = np.linalg.svd(S, compute_uv=False)
-        sv = sv.tolist()
+    if k == q:  # P_D = Q^T Q = I: S = sym(C), S_c = S, c = Q^T y
+        S = 0.5 * (C + C.T)
+        J_pre = J + Q @ (S - C)
+        Jpu = J_pre @ uh
+        r = yh - Jpu
+        S_c = S
+        c = QT @ yh
+        r_perp = r - Q @ (c - S @ uh)  # Q^T r = c - S u
+        mu = 1.0
     else:
-        sv = [_INF]
-    mu = 1.0  # typical gain of S: the geometric mean of its non-zero singular values
-    if sv[0] > 0:
-        tol = q * _EPS_MACH * sv[0]
-        logs = 0.0
-        n = 0
-        for x in sv:
-            if x > tol:
-                logs += math.log(x)
-                n += 1
-        if n:
-            mu = math.exp(logs / n)
-    u_perp = uh - P_D @ uh
-    S_c = S + mu * (_eye(q) - P_D)  # completed core (q, q)
-    c = QT @ yh + mu * u_perp  # "y seen in the domain"; = S_c u when y = J_pre u
-    r_perp = r - Q @ (QT @ r)  # the residual outside range(Q)
+        P_D = QT @ Q
+        S = P_D @ (0.5 * (C + C.T)) @ P_D
+        J_pre = J + Q @ (S - C)  # = Q S + (I - Q Q^T) J; = J when Q^T J = S
+        Jpu = J_pre @ uh
+        r = yh - Jpu
+        mu = _typical_gain(S, q)
+        u_perp = uh - P_D @ uh
+        S_c = S + mu * (_eye(q) - P_D)  # completed core (q, q)
+        c = QT @ yh + mu * u_perp  # "y seen in the domain"; = S_c u when y = J_pre u
+        r_perp = r - Q @ (QT @ r)  # the residual outside range(Q)
     ss_r = float(r @ r)
     ss_c = float(c @ c)
     if not (ss_r < _INF and ss_c < _INF) and not (
@@ -383,12 +460,14 @@ def _qn_body(kind, J, u, y, step, eps, u_min, Q):
         return J, UpdateStatus.NONFINITE
     if _norm_ss(r, ss_r) <= 4.0 * _EPS_MACH * (n_yh + _norm(Jpu)):
         return J_pre, UpdateStatus.EXACT
-    n_uh = _norm(uh)
+    n_uh = 1.0  # uh = u / |u|
     n_c = _norm_ss(c, ss_c)
+    if tau > 0.0 and _ill_conditioned(kind, S_c, uh, c, tau, n_uh, n_c):
+        kind, status = "psb", UpdateStatus.FALLBACK
     dS = _core_update(kind, S_c, uh, c, eps, n_uh, n_c)
     if dS is None:
         return J, UpdateStatus.DEGENERATE
-    if kind == "sr1":
+    if kind in ("sr1", "psb"):
         v, n_v = uh, n_uh  # outside range(Q) there is no symmetry: Broyden's least change
     else:
         v, n_v = c, n_c  # the least change in the method's weighted norm, M u = c
@@ -397,6 +476,150 @@ def _qn_body(kind, J, u, y, step, eps, u_min, Q):
         return J, UpdateStatus.DEGENERATE
     dJ = Q @ dS + r_perp[:, None] * (v / vu)
     return J_pre + (dJ if step == 1.0 else step * dJ), status
+
+
+def _typical_gain(S, q):
+    """The geometric mean of the non-zero singular values of S (q, q); 1 if S = 0, inf if S
+    is not finite."""
+    if not (math.isfinite(float(S.sum())) or np.isfinite(S).all()):
+        return _INF
+    _, sv, _, info = _lapack.dgesdd(S, compute_uv=0)  # = np.linalg.svd(S, compute_uv=False)
+    if info != 0:
+        sv = np.linalg.svd(S, compute_uv=False)
+    sv = sv.tolist()
+    if not sv[0] > 0:
+        return 1.0
+    tol = q * _EPS_MACH * sv[0]
+    logs = 0.0
+    n = 0
+    for x in sv:
+        if x > tol:
+            logs += math.log(x)
+            n += 1
+    return math.exp(logs / n) if n else 1.0
+
+
+def _learned_fast(kind, J, A, u, y, eps, u_min, tau):
+    """Fast path of one ``sr1`` / ``dfp`` / ``bfgs`` plugin step with ``frame='learned'``
+    and ``step = 1``: ``(J_new, A_new, status)``, or None whenever anything is unusual
+    (tiny or non-finite data, a frame without full column rank (p < q), an exact or
+    degenerate pair); the caller then takes the general path (``_r1`` on the companion A,
+    ``_polar_Qk``, ``_qn_body``), which it equals to rounding (tested).
+
+    The same formulas in fewer NumPy calls, with ``P_D = I``: ``S = sym(C)``, ``c = Q^T y``,
+    ``r_c = c - S u``, ``r_perp = (I - Q Q^T)(y - J u)`` and
+    ``J_new = J + Q (S - C + dS) + r_perp w^T`` (``J_pre = J + Q (S - C)``).
+    """
+    ss_u = float(u @ u)
+    if not (1e-280 < ss_u < 1e280):
+        return None
+    un = math.sqrt(ss_u)
+    if un < u_min:
+        return None
+    with np.errstate(all="ignore"):
+        uh = u / un
+        yh = y / un
+        # the companion: Broyden's update of A (``_r1``)
+        Au = A @ uh
+        rA = yh - Au
+        ss_rA = float(rA @ rA)
+        ss_yh = float(yh @ yh)
+        if not (ss_rA < 1e280 and ss_yh < 1e280):
+            return None
+        n_yh = math.sqrt(ss_yh)
+        n_rA = math.sqrt(ss_rA)
+        if n_rA <= 4.0 * _EPS_MACH * (2.0 * n_yh + n_rA):  # |A u| <= |y| + |r|: near exact
+            return None
+        A_new = A + rA[:, None] * uh
+        # the frame: polar factor of A_new (``_polar_Qk``) of full rank min(p, q)
+        U, sv, Vt, info = _lapack.dgesdd(A_new, compute_uv=1, full_matrices=0)
+        p, q = J.shape
+        m = min(p, q)
+        if info != 0 or not sv[m - 1] > max(p, q) * _EPS_MACH * sv[0]:
+            return None
+        Q = U @ Vt
+        QT = Q.T
+        C = QT @ J
+        c = QT @ yh
+        if m == q:  # P_D = I: S = sym(C), S_c = S
+            S = 0.5 * (C + C.T)
+            Su = S @ uh
+            rc = c - Su
+            g = yh - J @ uh
+            r_perp = g - Q @ (QT @ g)  # (I - Q Q^T)(y - J u)
+            ss_rp = float(r_perp @ r_perp)
+            M = S - C  # J_pre = J + Q M
+        else:  # p < q: Q Q^T = I, so J = Q C, J_pre = Q S and r_perp = 0
+            V = Vt.T
+            Sk = Vt @ (0.5 * (C + C.T)) @ V  # (p, p) symmetric: S = V Sk V^T
+            # S's non-zero singular values: |eigenvalues| of Sk (symmetric eigensolver)
+            w, _, info = _lapack.dsyevd(Sk, compute_v=0)
+            svk = sorted((abs(x) for x in w.tolist()), reverse=True)
+            if info != 0 or not svk[0] > 0.0:
+                return None
+            tol = q * _EPS_MACH * svk[0]
+            logs = [math.log(x) for x in svk if x > tol]
+            mu = math.exp(sum(logs) / len(logs))
+            S = V @ (Sk @ Vt)
+            u_perp = uh - V @ (Vt @ uh)
+            rc = c - S @ uh  # = c_completed - S_c u
+            c = c + mu * u_perp
+            Su = S @ uh + mu * u_perp  # = S_c u
+            S = S + mu * (_eye(q) - V @ Vt)  # S_c, the completed core
+            r_perp = None
+            ss_rp = 0.0
+            M = S - C  # J_pre = J + Q M = Q S (Q kills the completion)
+        ss_rc = float(rc @ rc)
+        ss_c = float(c @ c)
+        nr2 = ss_rc + ss_rp
+        if not (nr2 < 1e280 and ss_c < 1e280):
+            return None
+        nr = math.sqrt(nr2)
+        if nr <= 4.0 * _EPS_MACH * (2.0 * n_yh + nr):  # near the exactness test: general path
+            return None
+        n_c = math.sqrt(ss_c)
+        n_rc = math.sqrt(ss_rc)
+        status = UpdateStatus.UPDATED
+        w = uh
+        dS = None
+        if kind == "sr1":
+            den = float(rc @ uh)
+            if tau > 0.0 and not abs(den) >= tau * n_rc:
+                status = UpdateStatus.FALLBACK
+            elif abs(den) > eps * n_rc:
+                dS = rc[:, None] * (rc / den)
+            else:
+                return None
+        else:
+            cu = float(c @ uh)
+            if tau > 0.0 and not cu >= tau * n_c:
+                status = UpdateStatus.FALLBACK
+            elif not abs(cu) > eps * n_c:
+                return None
+            elif kind == "dfp":
+                cd = c / cu
+                dS = rc[:, None] * cd + c[:, None] * (rc / cu) - float(rc @ uh) * (cd[:, None] * cd)
+                w = cd
+            else:
+                sSs = float(uh @ Su)
+                n_Su = math.sqrt(float(Su @ Su))
+                if tau > 0.0 and not sSs >= tau * n_Su:
+                    status = UpdateStatus.FALLBACK
+                elif not (n_Su > 0.0 and abs(sSs) > eps * n_Su):
+                    return None
+                else:
+                    cd = c / cu
+                    dS = c[:, None] * cd - Su[:, None] * (Su / sSs)
+                    w = cd
+        if dS is None:  # PSB: (r_c u^T + u r_c^T) - (r_c^T u) u u^T, |u| = 1
+            dS = rc[:, None] * uh + uh[:, None] * rc - float(rc @ uh) * (uh[:, None] * uh)
+            w = uh
+        J_new = J + Q @ (M + dS)
+        if r_perp is not None:
+            J_new += r_perp[:, None] * w
+        if not math.isfinite(float(J_new.sum())):
+            return None
+    return J_new, A_new, status
 
 
 def _core_update(kind, A, s, ya, eps, ns=None, n_ya=None):
@@ -414,6 +637,12 @@ def _core_update(kind, A, s, ya, eps, ns=None, n_ya=None):
         if not abs(den) > eps * _norm(rr) * ns:
             return None
         return rr[:, None] * (rr / den)
+    if kind == "psb":
+        # Powell symmetric Broyden: (rr s^T + s rr^T)/(s^T s) - (rr^T s) s s^T/(s^T s)^2
+        sh = s / (ns * ns)
+        return rr[:, None] * sh + s[:, None] * (rr / (ns * ns)) - float(rr @ s) * (
+            sh[:, None] * sh
+        )
     den = float(ya @ s)
     if n_ya is None:
         n_ya = _norm(ya)
@@ -442,6 +671,7 @@ def sr1(
     eps: float = DEFAULT_EPS,
     u_min: float = DEFAULT_U_MIN,
     Q: np.ndarray | None = None,
+    tau: float = 0.0,
     full_output: bool = False,
 ):
     """Symmetric rank-one update (paper eq. 5) for a rectangular J in the frame Q.
@@ -460,7 +690,7 @@ def sr1(
     something"). With ``Q = I`` and symmetric J (p = q) this is exactly textbook SR1.
     Skip rule (Nocedal & Wright eq. 6.26): ``|r_c^T u| <= eps |r_c| |u|``.
     """
-    return _quasi_newton("sr1", J, u, y, step, eps, u_min, Q, full_output)
+    return _quasi_newton("sr1", J, u, y, step, eps, u_min, Q, full_output, tau)
 
 
 def dfp(
@@ -472,6 +702,7 @@ def dfp(
     eps: float = DEFAULT_EPS,
     u_min: float = DEFAULT_U_MIN,
     Q: np.ndarray | None = None,
+    tau: float = 0.0,
     full_output: bool = False,
 ):
     """Davidon-Fletcher-Powell rank-two update (paper eq. 7) for a rectangular J in frame Q.
@@ -492,7 +723,7 @@ def dfp(
     exactly textbook DFP. Skip rule: ``|c^T u| <= eps |c| |u|`` (the sign of the curvature
     ``c^T u`` is not enforced).
     """
-    return _quasi_newton("dfp", J, u, y, step, eps, u_min, Q, full_output)
+    return _quasi_newton("dfp", J, u, y, step, eps, u_min, Q, full_output, tau)
 
 
 def bfgs(
@@ -504,6 +735,7 @@ def bfgs(
     eps: float = DEFAULT_EPS,
     u_min: float = DEFAULT_U_MIN,
     Q: np.ndarray | None = None,
+    tau: float = 0.0,
     full_output: bool = False,
 ):
     """Broyden-Fletcher-Goldfarb-Shanno rank-two update (paper eq. 6) for rectangular J.
@@ -520,7 +752,7 @@ def bfgs(
     textbook BFGS. Skip rules: ``|c^T u| <= eps |c| |u|`` and
     ``|u^T S_c u| <= eps |S_c u| |u|`` (the term is dropped when ``S_c u = 0``).
     """
-    return _quasi_newton("bfgs", J, u, y, step, eps, u_min, Q, full_output)
+    return _quasi_newton("bfgs", J, u, y, step, eps, u_min, Q, full_output, tau)
 
 
 # ----------------------------------------------------------------------------- textbook
@@ -555,6 +787,20 @@ def textbook_dfp(B: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:
     return L @ B @ L.T + g * np.outer(y, y)
 
 
+def textbook_psb(B: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Textbook PSB (Powell symmetric Broyden; Dennis & Moré 1977, eq. 7.6)::
+
+        B + (r s^T + s r^T) / (s^T s) - (r^T s) s s^T / (s^T s)^2,   r = y - B s
+
+    the least change of a symmetric B in the Frobenius norm with ``B_new s = y``. B (n, n).
+    Reference for tests only: no guards.
+    """
+    B, s, y = _square(B, s, y)
+    r = y - B @ s
+    ss = s @ s
+    return B + (np.outer(r, s) + np.outer(s, r)) / ss - (r @ s) * np.outer(s, s) / ss**2
+
+
 def textbook_bfgs(B: np.ndarray, s: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Textbook BFGS, ``B - B s s^T B / (s^T B s) + y y^T / (y^T s)`` (N&W eq. 6.19).
 
@@ -581,9 +827,38 @@ def _paper(J, u, y, compute, full_output):
 
 
 def _pinv(A: np.ndarray) -> np.ndarray:
-    """MATLAB's ``pinv``: tolerance ``max(size(A)) * eps(norm(A))``."""
-    A = np.atleast_2d(A)
-    return np.linalg.pinv(A, rcond=max(A.shape) * _EPS_MACH)
+    """MATLAB's ``pinv``: singular values below ``max(size(A)) * eps * sigma_max`` count as
+    zero (as ``np.linalg.pinv(A, rcond=max(A.shape) * eps)``, which it equals to rounding,
+    tested; LAPACK gesdd directly, without NumPy's per-call overhead)."""
+    A = np.atleast_2d(np.asarray(A, dtype=float))
+    m, n = A.shape
+    if m == 1 and n == 1:  # the scalar pinv of r1_paper
+        a = float(A[0, 0])
+        return np.array([[1.0 / a if a != 0.0 else 0.0]])
+    if not np.isfinite(A).all():
+        raise np.linalg.LinAlgError("pinv of a matrix with NaN or inf entries")
+    U, sv, Vt, info = _lapack.dgesdd(A, compute_uv=1, full_matrices=0)
+    if info != 0:
+        return np.linalg.pinv(A, rcond=max(A.shape) * _EPS_MACH)
+    cutoff = max(A.shape) * _EPS_MACH * (float(sv[0]) if sv.size else 0.0)
+    keep = sv > cutoff
+    if not keep.any():
+        return np.zeros((n, m))
+    return (Vt[keep].T / sv[keep]) @ U[:, keep].T
+
+
+def _pinv_outer(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``pinv(a b^T)`` (n, m) of the outer product of ``a`` (m,) and ``b`` (n,), in closed
+    form: ``b a^T / (|a|^2 |b|^2)``, or 0 when ``a b^T = 0``. MATLAB's ``pinv`` (and
+    :func:`_pinv`) give the same to rounding for every non-zero outer product, whose one
+    singular value ``|a| |b|`` is always above the tolerance (tested): the paper-literal
+    forms below are written with ``pinv`` of outer products, and this computes it without an
+    SVD."""
+    na, nb = _norm(a), _norm(b)
+    s = na * nb
+    if s == 0.0:
+        return np.zeros((b.shape[0], a.shape[0]))
+    return (b / (nb * s))[:, None] * (a / na)
 
 
 def r1_paper(J: np.ndarray, u: np.ndarray, y: np.ndarray, *, full_output: bool = False):
@@ -609,7 +884,7 @@ def sr1_paper(J: np.ndarray, u: np.ndarray, y: np.ndarray, *, full_output: bool 
 
     def f(J, u, y):
         r = y - J @ u
-        return J + np.outer(r, r) @ _pinv(np.outer(u, r))
+        return J + np.outer(r, r) @ _pinv_outer(u, r)  # pinv(u r^T)
 
     return _paper(J, u, y, f, full_output)
 
@@ -627,9 +902,9 @@ def dfp_paper(J: np.ndarray, u: np.ndarray, y: np.ndarray, *, full_output: bool 
 
     def f(J, u, y):
         r = y - J @ u
-        uyT = np.outer(u, y)
-        first = (np.outer(r, y) + np.outer(y, r)) @ _pinv(uyT)
-        return J + first - (y @ y) / np.linalg.norm(uyT, 2) * np.outer(r, u)
+        first = (np.outer(r, y) + np.outer(y, r)) @ _pinv_outer(u, y)  # pinv(u y^T)
+        # norm(u y^T) = |u| |y| (the 2-norm of an outer product; no SVD needed)
+        return J + first - (y @ y) / (_norm(u) * _norm(y)) * np.outer(r, u)
 
     return _paper(J, u, y, f, full_output)
 
@@ -646,7 +921,7 @@ def bfgs_paper(J: np.ndarray, u: np.ndarray, y: np.ndarray, *, full_output: bool
     def f(J, u, y):
         Ju = J @ u
         return (
-            J - np.outer(Ju, Ju) @ _pinv(np.outer(u, Ju)) + np.outer(y, y) @ _pinv(np.outer(u, y))
+            J - np.outer(Ju, Ju) @ _pinv_outer(u, Ju) + np.outer(y, y) @ _pinv_outer(u, y)
         )
 
     return _paper(J, u, y, f, full_output)
@@ -696,8 +971,10 @@ def rls(
     def out(Jn, Pn, status):
         return (Jn, Pn, status) if full_output else (Jn, Pn)
 
-    un = _norm(u)
-    if not (np.isfinite(un) and np.all(np.isfinite(y))):
+    with np.errstate(all="ignore"):
+        un = _norm(u)
+        finite_y = float(y @ y) < _INF or np.isfinite(y).all()
+    if not (math.isfinite(un) and finite_y):
         return out(J, P, UpdateStatus.NONFINITE)
     if un < u_min or un == 0.0:
         return out(J, P, UpdateStatus.SMALL_U)
@@ -706,11 +983,18 @@ def rls(
         Pu = P @ u
         den = forgetting + float(u @ Pu)
         k = Pu / den
-        J_new = J + np.outer(r, k)
-        P_new = (P - np.outer(k, Pu)) / forgetting
+        J_new = J + r[:, None] * k  # = np.outer(r, k)
+        P_new = (P - k[:, None] * Pu) / forgetting
         P_new = 0.5 * (P_new + P_new.T)
-    if not (np.isfinite(den) and np.all(np.isfinite(J_new)) and np.all(np.isfinite(P_new))):
+        # a finite sum means finite entries (inf and NaN propagate)
+        finite = math.isfinite(den + float(J_new.sum()) + float(P_new.sum()))
+    if not finite:
         return out(J, P, UpdateStatus.NONFINITE)
-    w, V = np.linalg.eigh(P_new)
-    P_new = (V * np.clip(w, p_min, p_max)) @ V.T
+    # clip the eigenvalues of P to [p_min, p_max]; skipped (no eigendecomposition) when P is
+    # already inside: lambda_max <= trace(P) <= p_max, and for p_min = 0 a successful
+    # Cholesky factorisation shows P > 0 (the usual case; the clip would change nothing)
+    if not (p_min == 0.0 and float(np.trace(P_new)) <= p_max
+            and _lapack.dpotrf(P_new, lower=1, clean=0)[1] == 0):
+        w, V = np.linalg.eigh(P_new)
+        P_new = (V * np.clip(w, p_min, p_max)) @ V.T
     return out(J_new, P_new, UpdateStatus.UPDATED)
