@@ -26,7 +26,8 @@ from typing import Any
 import numpy as np
 
 from . import ordering
-from .pipeline import BaseExtractor, ExtractorConfig
+from .pipeline import BaseExtractor, ExtractorConfig, subsample
+from .route import SKELETON, route_labels
 
 __all__ = ["KMeansConfig", "KMeansExtractor"]
 
@@ -34,18 +35,20 @@ __all__ = ["KMeansConfig", "KMeansExtractor"]
 @dataclass
 class KMeansConfig(ExtractorConfig):
     max_pixels: int = 800
-    n_clusters: int = 0  # 0: n_points
-    init: str = "spread"  # spread | k-means++
+    n_clusters: int = 0  # 0: max(n_points, route length / cluster_spacing_px) (route init)
+    cluster_spacing_px: float = 20.0  # n_clusters = 0 and init route only; 0: n_points
+    init: str = "route"  # route | spread | k-means++
     max_iter: int = 10
     tol: float = 1e-3
     backend: str = "numpy"  # numpy | sklearn
+    search_window: int = 3  # route init: a pixel's centre searched within +-3 of the last
     minibatch: bool = False  # sklearn only
     seed: int = 0
 
     def validate(self) -> None:
         super().validate()
-        if self.init not in ("spread", "k-means++"):
-            raise ValueError(f"init {self.init!r} not in ('spread', 'k-means++')")
+        if self.init not in ("route", "spread", "k-means++"):
+            raise ValueError(f"init {self.init!r} not in ('route', 'spread', 'k-means++')")
         if self.n_clusters != 0 and self.n_clusters < 3:
             raise ValueError(f"n_clusters must be 0 (= n_points) or >= 3, got {self.n_clusters}")
         if self.backend not in ("numpy", "sklearn"):
@@ -54,9 +57,14 @@ class KMeansConfig(ExtractorConfig):
             raise ValueError(f"max_iter must be >= 1, got {self.max_iter}")
 
 
-def lloyd(X: np.ndarray, C: np.ndarray, max_iter: int, tol: float) -> tuple[np.ndarray, int]:
+def lloyd(X: np.ndarray, C: np.ndarray, max_iter: int, tol: float, window: int = 0
+          ) -> tuple[np.ndarray, int]:
     """Lloyd's k-means. X: (M, 2) data, C: (K, 2) initial centres. Stops when no centre moves
-    by more than ``tol`` x the data's standard deviation. Returns (centres (K, 2), iterations)."""
+    by more than ``tol`` x the data's standard deviation. Returns (centres (K, 2), iterations).
+
+    ``window`` > 0 (centres started in order along the rod): after the first iteration each
+    pixel's centre is searched among the ``window`` neighbours (in the initial order) of
+    its previous one (``ordering.chain_assign``), as in ``som.batch_som``."""
     X = np.asarray(X, dtype=np.float64)
     C = np.array(C, dtype=np.float64, copy=True)
     K = len(C)
@@ -64,11 +72,15 @@ def lloyd(X: np.ndarray, C: np.ndarray, max_iter: int, tol: float) -> tuple[np.n
     xu, xv = X32[:, 0, None], X32[:, 1, None]
     scale = float(np.sqrt(X.var(axis=0).sum())) or 1.0
     n_it = 0
+    lab = None
     for n_it in range(1, max_iter + 1):  # noqa: B007 - the count is returned
-        C32 = C.astype(np.float32)
-        du = xu - C32[None, :, 0]
-        dv = xv - C32[None, :, 1]
-        lab = np.argmin(du * du + dv * dv, axis=1)
+        if window > 0:
+            lab = ordering.chain_assign(X32, C, lab, window)
+        else:
+            C32 = C.astype(np.float32)
+            du = xu - C32[None, :, 0]
+            dv = xv - C32[None, :, 1]
+            lab = np.argmin(du * du + dv * dv, axis=1)
         cnt = np.bincount(lab, minlength=K).astype(float)
         ok = cnt > 0
         new = C.copy()
@@ -86,13 +98,37 @@ class KMeansExtractor(BaseExtractor):
 
     Config = KMeansConfig
 
-    def _curve(self, X: np.ndarray, prep: Any, info: dict, frac: float = 1.0) -> np.ndarray:
+    @property
+    def uses_route(self) -> bool:
+        return self.cfg.init == "route"
+
+    def _curve(self, X: np.ndarray, prep: Any, info: dict, frac: float = 1.0,
+               rt: Any = None) -> np.ndarray:
         from .som import mst_init
 
         c = self.cfg
         k = int(round((c.n_clusters or c.n_points) * frac))
+        if rt is not None and c.n_clusters == 0 and c.cluster_spacing_px > 0:
+            # a long rod gets more centres (and pixels), so chords stay on the rod
+            k_len = int(round(ordering.arc_length(rt.points)[-1] / c.cluster_spacing_px))
+            k = max(k, k_len)
+        if rt is not None and len(X) < 12 * k:
+            X = subsample(rt.pixels, max(c.max_pixels, 12 * k))  # >= 12 pixels per centre
         Xu = np.unique(X, axis=0) if len(X) < 4 * k else X
         k = max(3, min(k, len(Xu)))
+        info["n_clusters"] = int(k)
+        if rt is not None:
+            # centres start on the route and keep its order; a centre on a bridged gap
+            # (no pixels) stays where the route put it
+            C0 = ordering.resample(rt.points, k)
+            fixed = route_labels(rt, k) != SKELETON
+            if c.backend == "numpy":
+                C, n_it = lloyd(Xu, C0, c.max_iter, c.tol, c.search_window)
+            else:
+                C, n_it = self._sklearn(Xu, C0, k)  # centre i stays centre i
+            C[fixed] = C0[fixed]
+            info["kmeans_iter"] = n_it
+            return C
         if c.backend == "numpy":
             if c.init == "spread":
                 C0 = mst_init(Xu, k)
@@ -103,16 +139,19 @@ class KMeansExtractor(BaseExtractor):
             C, n_it = lloyd(Xu, C0, c.max_iter, c.tol)
             info["kmeans_iter"] = n_it
             return C[ordering.order_points(C)]
-        init = mst_init(Xu, k) if c.init == "spread" else "k-means++"
+        C, info["kmeans_iter"] = self._sklearn(
+            Xu, mst_init(Xu, k) if c.init == "spread" else "k-means++", k)
+        return C[ordering.order_points(C)]
+
+    def _sklearn(self, X: np.ndarray, init: Any, k: int) -> tuple[np.ndarray, int]:
         from sklearn.cluster import KMeans, MiniBatchKMeans
 
+        c = self.cfg
         cls = MiniBatchKMeans if c.minibatch else KMeans
         kw = {"n_init": 1} if not c.minibatch else {"n_init": 1, "batch_size": 1024}
         km = cls(n_clusters=k, init=init, max_iter=c.max_iter, tol=c.tol,
                  random_state=c.seed, **kw)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # ConvergenceWarning on duplicate points
-            km.fit(Xu)
-        C = np.asarray(km.cluster_centers_, dtype=float)
-        info["kmeans_iter"] = int(getattr(km, "n_iter_", 0))
-        return C[ordering.order_points(C)]
+            km.fit(X)
+        return np.asarray(km.cluster_centers_, dtype=float), int(getattr(km, "n_iter_", 0))

@@ -288,10 +288,20 @@ def prepare(image: Any, cfg: MaskConfig) -> Prepared:
     a, is_mask = _as_input(image)
     info: dict[str, Any] = {"input": "mask" if is_mask else "bgr"}
     if is_mask:
+        import cv2
+
         m = a if a.dtype == bool else a != 0
+        # work on the bounding box of the mask's pixels (plus 1 px): a cable covers a few
+        # per cent of a photograph
+        u0, v0, bw, bh = cv2.boundingRect(np.ascontiguousarray(m).view(np.uint8))
+        if bw and bh:
+            H, W = m.shape
+            u0, v0 = max(u0 - 1, 0), max(v0 - 1, 0)
+            m = m[v0:min(v0 + bh + 2, H), u0:min(u0 + bw + 2, W)]
         keep, cinfo = select_components(m, cfg, None)
         info.update(cinfo)
-        return Prepared(keep, (0, 0), _pixels(keep, (0, 0)), None, info)
+        keep = np.ascontiguousarray(keep)
+        return Prepared(keep, (u0, v0), _pixels(keep, (u0, v0)), None, info)
     H, W = a.shape[:2]
     markers = find_markers(a, cfg)
     info["markers_found"] = int(len(markers))

@@ -16,6 +16,7 @@ import numpy as np
 
 __all__ = [
     "arc_length",
+    "chain_assign",
     "chain_is_folded",
     "extend_ends",
     "join_chains",
@@ -78,6 +79,27 @@ def _distances(X: np.ndarray) -> np.ndarray:
     dx = X[:, 0, None] - X[None, :, 0]
     dy = X[:, 1, None] - X[None, :, 1]
     return np.sqrt(dx * dx + dy * dy)
+
+
+def chain_assign(X: np.ndarray, W: np.ndarray, prev: np.ndarray | None,
+                 window: int) -> np.ndarray:
+    """(M,) index of the nearest node of the chain W (K, 2) for each point X (M, 2).
+
+    ``prev`` None: the exact nearest node (a k-d tree). Else only the nodes
+    ``prev - window .. prev + window`` along the chain are searched (M (2 window + 1)
+    distances instead of M K): exact as long as no point's nearest node moved by more than
+    ``window`` indices since ``prev``."""
+    if prev is None:
+        from scipy.spatial import cKDTree
+
+        return cKDTree(np.asarray(W, dtype=np.float64)).query(
+            np.asarray(X, dtype=np.float64), k=1)[1].astype(np.intp)
+    K = len(W)
+    cand = np.clip(prev[:, None] + np.arange(-window, window + 1)[None, :], 0, K - 1)
+    Wf = np.asarray(W, dtype=np.float32)
+    du = X[:, 0, None] - Wf[cand, 0]
+    dv = X[:, 1, None] - Wf[cand, 1]
+    return cand[np.arange(len(X)), np.argmin(du * du + dv * dv, axis=1)]
 
 
 def mst_parents(D: np.ndarray) -> np.ndarray:
@@ -295,7 +317,8 @@ def extend_ends(P: np.ndarray, pixels: np.ndarray, half_width: float, reach: flo
         if n <= 1e-9:
             continue
         t /= n
-        near = X[np.linalg.norm(X - e, axis=1) <= reach]
+        box = X[(np.abs(X[:, 0] - e[0]) <= reach) & (np.abs(X[:, 1] - e[1]) <= reach)]
+        near = box[np.linalg.norm(box - e, axis=1) <= reach]
         if len(near) == 0:
             continue
         rel = near - e

@@ -1,13 +1,29 @@
 """The extraction pipeline shared by every centerline extractor (Sec. 5.1).
 
 ``extract(image)`` = ``mask.prepare`` (markers, ROI, rod mask, components; a binary mask
-skips the segmentation) -> the extractor's own curve step (``_curve``: SOM nodes, k-means
-centres or a skeleton path, ordered into a polyline; a rod split into several pieces, e.g.
-by an occluder, gets one curve per piece, joined end to end from the first marker:
-``ordering.join_chains``) -> regularisation (no back-and-forth steps; k-means chains are
-also lightly smoothed: ``ordering.regularize``) -> end extension (clustering leaves the end
-nodes inside the rod: ``ordering.extend_ends``) -> orientation -> ``n_points`` equidistant
-points (u, v).
+skips the segmentation) -> the rod's **route** (``route.route``: skeleton graph, walked
+straight through every self-crossing by minimal bending, gaps bridged where the two ends
+line up; one ordered path through the whole rod, loops included) -> the extractor's own
+curve step (``_curve``: the route itself, smoothed (thinning); SOM nodes or k-means centres
+started on the route and kept in its order) -> regularisation (no back-and-forth steps;
+k-means chains are also lightly smoothed: ``ordering.regularize``) -> end extension
+(clustering leaves the end nodes inside the rod: ``ordering.extend_ends``) -> orientation
+-> ``n_points`` equidistant points (u, v) -> **plausibility checks**
+(``plausibility.py``: mask coverage, points off the mask, end points at the markers, and
+the configured expected length; an implausible centerline raises ``ObservationError``).
+
+The paper-faithful variants that do not use the route (``som`` with ``init: mst | line |
+auto``, ``kmeans`` with ``init: spread | k-means++``, ``thinning`` with ``traversal:
+longest``) run their curve step per connected piece of the mask and join the pieces end to
+end from the first marker (``ordering.join_chains``), as before.
+
+In the servo loop, ``observe(image, info, previous)`` is the entry point
+(``rodexp.loop.centerline_of`` calls it): the first end is the one nearest
+``info["reference_px"]`` (where gripper 0's marker is), the ends never swap between frames
+(a result matching ``previous`` better reversed is reversed), the markers for the end check
+are ``info["markers_px"]`` when the backend knows them, and two more checks apply: the jump
+from ``previous`` and the length against the expected length, learned from the first
+``plausibility.learn_frames`` plausible frames (``reset()`` forgets it).
 
 Which end comes first (``order_from``):
 
@@ -24,9 +40,12 @@ Which end comes first (``order_from``):
 Diagnostics of the last call are in ``last_info_``: ``n_mask_pixels``, ``ms`` (whole call),
 ``mask_ms``, ``curve_ms``, ``markers_found``, ``loops_found`` (holes of at least
 ``min_loop_px`` pixels in the rod mask: each closed loop of a self-crossing rod encloses
-one), ``n_crossings`` (self-crossings of the output chain), ``self_crossing`` (either of
-the two), plus extractor-specific keys.
-``warnings_`` counts calls that saw a self-crossing rod.
+one), ``n_crossings`` (self-crossings of the output chain: a path through a loop crosses
+itself once per loop), ``self_crossing`` (either of the two), the route's
+``crossings_resolved``, ``gaps_bridged``, ``gap_px`` and ``route_dropped_px``,
+``interpolated`` ((N,) bool: output points off the rod mask, i.e. on a bridged gap),
+``plausibility`` (the measured values) and ``implausible`` (the reason, when rejected),
+plus extractor-specific keys. ``warnings_`` counts calls that saw a self-crossing rod.
 """
 
 from __future__ import annotations
@@ -41,6 +60,8 @@ from rodexp.interfaces import ObservationError, Plugin
 
 from . import ordering
 from .mask import MaskConfig, Prepared, mask_loops, prepare
+from .plausibility import PlausibilityConfig, check, learned_length, measure
+from .route import Route, RouteConfig, route
 
 __all__ = ["BaseExtractor", "ExtractorConfig"]
 
@@ -58,6 +79,8 @@ class ExtractorConfig:
     extend_ends: bool = True
     min_loop_px: int = 50  # holes of the rod mask smaller than this are noise, not rod loops
     mask: MaskConfig = field(default_factory=MaskConfig)
+    route: RouteConfig = field(default_factory=RouteConfig)
+    plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
 
     def validate(self) -> None:
         if self.n_points < 2:
@@ -74,6 +97,8 @@ class ExtractorConfig:
                                            or len(self.order_from_px) != 2):
             raise ValueError("order_from='point' needs order_from_px = [u, v]")
         self.mask.validate()
+        self.route.validate()
+        self.plausibility.validate()
 
 
 def subsample(X: np.ndarray, max_n: int) -> np.ndarray:
@@ -85,8 +110,9 @@ def subsample(X: np.ndarray, max_n: int) -> np.ndarray:
 
 
 class BaseExtractor(Plugin):
-    """Shared pipeline; subclasses implement ``_curve(pixels, prep, info) -> (K, 2)``, an
-    ordered polyline through the rod in frame pixels."""
+    """Shared pipeline; subclasses implement ``_curve(X, prep, info, frac, rt) -> (K, 2)``,
+    an ordered polyline through the rod in frame pixels (``rt``: the rod's route, or None
+    for a variant that does not use it), and ``uses_route``."""
 
     Config = ExtractorConfig
     smooth_chain = True  # regularize: smooth the chain too (cluster centres zigzag)
@@ -96,11 +122,19 @@ class BaseExtractor(Plugin):
         self.cfg.validate()
         self.last_info_: dict[str, Any] = {}
         self.warnings_ = 0
+        self.lengths_: list[float] = []  # lengths of the plausible frames seen by observe()
 
-    def _curve(self, X: np.ndarray, prep: Any, info: dict,
-               frac: float = 1.0) -> np.ndarray:  # pragma: no cover
+    @property
+    def uses_route(self) -> bool:
+        """True when the curve step starts from the rod's route (the default of every
+        built-in extractor)."""
+        return True
+
+    def _curve(self, X: np.ndarray, prep: Any, info: dict, frac: float = 1.0,
+               rt: Route | None = None) -> np.ndarray:  # pragma: no cover
         """Ordered polyline (K, 2) through the pixels X (subsample of ``prep.pixels``);
-        ``frac``: this piece's share of the rod's pixels (scale node counts by it)."""
+        ``frac``: this piece's share of the rod's pixels (scale node counts by it); ``rt``:
+        the route (frame pixels) when ``uses_route``."""
         raise NotImplementedError
 
     def _pieces(self, prep: Any) -> list:
@@ -125,51 +159,77 @@ class BaseExtractor(Plugin):
         return out
 
     def reset(self) -> None:
-        """Forget state carried between frames (tracking)."""
+        """Forget state carried between frames (tracking, the learned rod length)."""
+        self.lengths_ = []
 
     def extract(self, image: Any, reference_px: Any = None) -> np.ndarray:
         """(n_points, 2) float pixels (u, v), ordered end to end, equidistant in arc length.
 
         image: binary mask (H, W) or BGR frame (H, W, 3). Raises ObservationError for an
-        unusable input or a rod mask with fewer than ``min_mask_pixels`` pixels."""
+        unusable input, a rod mask with fewer than ``min_mask_pixels`` pixels, or an
+        implausible centerline (``plausibility``; the markers found in the frame are used
+        for the end check)."""
+        c, ctx = self._extract(image, reference_px)
+        self._check(c, ctx, None, None, learn=False)
+        return c
+
+    def observe(self, image: Any, info: dict | None = None,
+                previous: np.ndarray | None = None) -> np.ndarray:
+        """The servo loop's entry point: ``extract`` with ``info["reference_px"]`` (first
+        end), the ends kept from ``previous`` (never swapped), and every plausibility
+        check: the markers ``info["markers_px"]`` (else those found), the jump from
+        ``previous`` and the learned or given expected length. Plausible lengths are
+        remembered for learning."""
+        info = info or {}
+        ref = info.get("reference_px")
+        c, ctx = self._extract(image, ref)
+        if previous is not None and np.shape(previous) == c.shape:
+            if np.linalg.norm(c[::-1] - previous) < np.linalg.norm(c - previous):
+                c = c[::-1].copy()
+                self.last_info_["reversed_to_previous"] = True
+        mk = info.get("markers_px")
+        self._check(c, ctx, None if mk is None else np.asarray(mk, float), previous,
+                    learn=True)
+        return c
+
+    def _check(self, c: np.ndarray, ctx: dict, markers, previous, learn: bool) -> None:
+        pc = self.cfg.plausibility
+        info = self.last_info_
+        exp = learned_length(self.lengths_, pc) if learn else float(pc.expected_length_px)
+        mk = markers if markers is not None else ctx["markers"]
+        ms = measure(c, ctx["mask"], ctx["offset"], ctx["width"], mk, previous, exp)
+        info["interpolated"] = ms.pop("off_mask")
+        info["plausibility"] = ms
+        if not pc.enabled:
+            return
+        try:
+            check(ms, pc, f"{type(self).__name__}: ")
+        except ObservationError as exc:
+            info["implausible"] = str(exc)
+            raise
+        if learn and pc.expected_length_px <= 0 and len(self.lengths_) < pc.learn_frames:
+            self.lengths_.append(ms["length_px"])
+
+    def _extract(self, image: Any, reference_px: Any = None) -> tuple[np.ndarray, dict]:
         cfg = self.cfg
         t0 = time.perf_counter()
         prep = prepare(image, cfg.mask)
         info: dict[str, Any] = dict(prep.info)
+        self.last_info_ = info
         n_px = len(prep.pixels)
         info["n_mask_pixels"] = int(n_px)
         if n_px < cfg.min_mask_pixels:
-            self.last_info_ = info
             raise ObservationError(
                 f"rod mask has {n_px} pixels; need at least {cfg.min_mask_pixels}"
             )
         t1 = time.perf_counter()
-        pieces = self._pieces(prep)
-        info["pieces"] = len(pieces)
-        if len(pieces) == 1:
-            X = subsample(prep.pixels, cfg.max_pixels)
-            curve = np.asarray(self._curve(X, prep, info), dtype=float)
+        rt = None
+        if self.uses_route:
+            rt = self._route(prep, info)
+            X = subsample(rt.pixels, cfg.max_pixels)
+            curve = np.asarray(self._curve(X, prep, info, 1.0, rt), dtype=float)
         else:
-            # one curve per piece (the rod split by an occluder), joined end to end
-            chains = []
-            for piece in pieces:
-                frac = len(piece.pixels) / n_px
-                X = subsample(piece.pixels, max(int(cfg.max_pixels * frac), 10))
-                ch = np.asarray(self._curve(X, piece, info, frac), dtype=float)
-                if cfg.extend_ends and len(ch) >= 3:
-                    ln = max(float(ordering.arc_length(ch)[-1]), 1.0)
-                    hw = 0.5 * len(piece.pixels) / ln
-                    ch = ordering.extend_ends(ch, piece.pixels, hw,
-                                              reach=ln / (len(ch) - 1) + 2.0 * hw + 3.0)
-                chains.append(ch)
-            start = end = None
-            if reference_px is not None or prep.markers is not None:
-                start = self._reference(chains[0], prep.markers, reference_px)
-            if prep.markers is not None:
-                # the other marker is where the rod's far end is
-                far = np.argmax(np.linalg.norm(prep.markers - start, axis=1))
-                end = prep.markers[far]
-            curve = ordering.join_chains(chains, start, end)
+            curve = self._curve_by_pieces(prep, info, reference_px)
         t2 = time.perf_counter()
         if len(curve) < 2 or not np.all(np.isfinite(curve)):
             raise ObservationError(f"{type(self).__name__}: no usable curve in the rod mask "
@@ -177,27 +237,92 @@ class BaseExtractor(Plugin):
         if cfg.regularize:
             curve = ordering.regularize(curve, smooth=self.smooth_chain)
         length = float(ordering.arc_length(curve)[-1])
-        half_w = 0.5 * n_px / max(length, 1.0)
+        on_rod = len(rt.pixels) if rt is not None else n_px
+        half_w = 0.5 * on_rod / max(length, 1.0)
+        if rt is not None:
+            half_w = 0.5 * rt.width
         info["rod_width_px"] = 2.0 * half_w
         if cfg.extend_ends:
             spacing = length / max(len(curve) - 1, 1)
-            curve = ordering.extend_ends(curve, prep.pixels, half_w,
+            pix = rt.pixels if rt is not None else prep.pixels
+            curve = ordering.extend_ends(curve, pix, half_w,
                                          reach=spacing + 2.0 * half_w + 3.0)
         ref = self._reference(curve, prep.markers, reference_px)
         curve = ordering.orient(curve, ref)
         c = ordering.resample(curve, cfg.n_points)
         info["reference_px"] = [float(ref[0]), float(ref[1])]
-        info["loops_found"] = int(info.get("loops_found",
-                                           mask_loops(prep.mask, cfg.min_loop_px)))
-        info["n_crossings"] = ordering.self_crossings(c)
+        if "loops_found" not in info:
+            info["loops_found"] = mask_loops(prep.mask, cfg.min_loop_px)
+        info["loops_found"] = int(info["loops_found"])
+        # self-crossings of the output (on at most 64 points: O(N^2) segment pairs)
+        info["n_crossings"] = ordering.self_crossings(
+            c if len(c) <= 64 else ordering.resample(c, 64))
         info["self_crossing"] = bool(info["loops_found"] > 0 or info["n_crossings"] > 0)
         if info["self_crossing"]:
             self.warnings_ += 1
         info["mask_ms"] = 1e3 * (t1 - t0)
         info["curve_ms"] = 1e3 * (t2 - t1)
         info["ms"] = 1e3 * (time.perf_counter() - t0)
-        self.last_info_ = info
-        return c
+        ctx = {"mask": prep.mask, "offset": prep.offset, "width": 2.0 * half_w,
+               "markers": prep.markers}
+        return c, ctx
+
+    def _route(self, prep: Prepared, info: dict) -> Route:
+        """The rod's route in frame pixels, with ``rt.pixels``: the mask's pixels along it
+        (within w + 2 px; clutter and pieces the route left out are not rod)."""
+        import cv2
+
+        cfg = self.cfg
+        off = np.asarray(prep.offset, dtype=float)
+        mk = None if prep.markers is None else np.asarray(prep.markers, float) - off
+        try:
+            rt = route(prep.mask, cfg.route, cfg.min_loop_px, mk)
+        except ValueError as exc:
+            raise ObservationError(f"{type(self).__name__}: {exc}") from exc
+        info.update(rt.info)
+        rt.points = rt.points + off
+        m8 = prep.mask.view(np.uint8) if prep.mask.flags.c_contiguous \
+            else prep.mask.astype(np.uint8)
+        if info["route_dropped_px"] > 0 or info.get("n_components_kept", 1) > 1:
+            band = np.zeros_like(m8)
+            pts = np.round((rt.points - off) * 4).astype(np.int32).reshape(-1, 1, 2)
+            cv2.polylines(band, [pts], False, 1, int(round(2 * rt.width + 4)), cv2.LINE_8, 2)
+            pts_px = cv2.findNonZero(cv2.bitwise_and(band, m8))
+            rt.pixels = (prep.pixels if pts_px is None
+                         else pts_px.reshape(-1, 2).astype(float) + off)
+        else:
+            rt.pixels = prep.pixels
+        return rt
+
+    def _curve_by_pieces(self, prep: Prepared, info: dict, reference_px) -> np.ndarray:
+        """The variants without the route: one curve per connected piece of the mask,
+        joined end to end (``ordering.join_chains``)."""
+        cfg = self.cfg
+        n_px = len(prep.pixels)
+        pieces = self._pieces(prep)
+        info["pieces"] = len(pieces)
+        if len(pieces) == 1:
+            X = subsample(prep.pixels, cfg.max_pixels)
+            return np.asarray(self._curve(X, prep, info), dtype=float)
+        chains = []
+        for piece in pieces:
+            frac = len(piece.pixels) / n_px
+            X = subsample(piece.pixels, max(int(cfg.max_pixels * frac), 10))
+            ch = np.asarray(self._curve(X, piece, info, frac), dtype=float)
+            if cfg.extend_ends and len(ch) >= 3:
+                ln = max(float(ordering.arc_length(ch)[-1]), 1.0)
+                hw = 0.5 * len(piece.pixels) / ln
+                ch = ordering.extend_ends(ch, piece.pixels, hw,
+                                          reach=ln / (len(ch) - 1) + 2.0 * hw + 3.0)
+            chains.append(ch)
+        start = end = None
+        if reference_px is not None or prep.markers is not None:
+            start = self._reference(chains[0], prep.markers, reference_px)
+        if prep.markers is not None:
+            # the other marker is where the rod's far end is
+            far = np.argmax(np.linalg.norm(prep.markers - start, axis=1))
+            end = prep.markers[far]
+        return ordering.join_chains(chains, start, end)
 
     def _reference(self, curve: np.ndarray, markers, reference_px) -> np.ndarray:
         cfg = self.cfg

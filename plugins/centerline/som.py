@@ -43,6 +43,7 @@ import numpy as np
 from . import ordering
 from .mask import mask_loops
 from .pipeline import BaseExtractor, ExtractorConfig, subsample
+from .route import SKELETON, route_labels
 
 __all__ = ["SOMConfig", "SOMExtractor", "batch_som"]
 
@@ -55,10 +56,11 @@ class SOMConfig(ExtractorConfig):
     iterations: int = 5
     sigma_start: float = 1.5
     sigma_end: float = 0.5
-    init: str = "auto"  # auto (mst; skeleton walk when the mask has loops) | mst | line
+    init: str = "route"  # route | auto (mst; the route when the mask has loops) | mst | line
     tracking: bool = False
     tracking_iterations: int = 3
     backend: str = "numpy"  # numpy | minisom
+    search_window: int = 3  # route start: best-matching node searched within +-3 of the last
     minisom_iterations: int = 3000
     learning_rate: float = 0.5  # minisom only
     seed: int = 0
@@ -67,8 +69,8 @@ class SOMConfig(ExtractorConfig):
         super().validate()
         if self.backend not in ("numpy", "minisom"):
             raise ValueError(f"backend {self.backend!r} not in ('numpy', 'minisom')")
-        if self.init not in ("auto", "mst", "line"):
-            raise ValueError(f"init {self.init!r} not in ('auto', 'mst', 'line')")
+        if self.init not in ("route", "auto", "mst", "line"):
+            raise ValueError(f"init {self.init!r} not in ('route', 'auto', 'mst', 'line')")
         if self.n_nodes != 0 and self.n_nodes < 3:
             raise ValueError(f"n_nodes must be 0 (= n_points) or >= 3, got {self.n_nodes}")
         if self.iterations < 1 or self.tracking_iterations < 1:
@@ -77,29 +79,60 @@ class SOMConfig(ExtractorConfig):
             raise ValueError("need sigma_start >= sigma_end > 0")
 
 
-def batch_som(X: np.ndarray, W: np.ndarray, sigmas) -> np.ndarray:
+_H_CACHE: dict[tuple[int, float], np.ndarray] = {}
+
+
+def _neighbourhood(K: int, sigma: float) -> np.ndarray:
+    """(K, K) h(j, k) = exp(-(j - k)^2 / (2 sigma^2)) (cached: the schedule repeats)."""
+    key = (K, sigma)
+    h = _H_CACHE.get(key)
+    if h is None:
+        idx = np.arange(K, dtype=float)
+        h = np.exp(-((idx[:, None] - idx[None, :]) ** 2) / (2.0 * sigma * sigma))
+        if len(_H_CACHE) >= 32:
+            _H_CACHE.clear()
+        _H_CACHE[key] = h
+    return h
+
+
+def batch_som(X: np.ndarray, W: np.ndarray, sigmas, fixed: np.ndarray | None = None,
+              window: int = 0) -> np.ndarray:
     """Batch 1-D SOM. X: (M, 2) data, W: (K, 2) initial chain, sigmas: one neighbourhood width
-    per iteration. Returns the trained (K, 2) chain."""
+    per iteration; ``fixed`` (K,) bool: nodes that keep their initial place (a bridged
+    gap has no pixels to pull them). Returns the trained (K, 2) chain.
+
+    ``window`` > 0 (fast path for a warm start): after the first iteration, each pixel's
+    best-matching node is searched among the nodes within ``window`` chain indices of its
+    previous one (``ordering.chain_assign``) instead of among all K. The same result as
+    the full search while no best-matching node moves farther than that along the chain in
+    one iteration -- true for a chain started on the rod with a small neighbourhood
+    (``tests/plugins/test_centerline_route.py`` compares the two)."""
     X = np.asarray(X, dtype=np.float32)
     W = np.array(W, dtype=np.float64, copy=True)
+    W0 = W.copy()
+    pin = fixed is not None and bool(np.any(fixed))
     K = len(W)
-    idx = np.arange(K, dtype=float)
-    dd = (idx[:, None] - idx[None, :]) ** 2
     xu, xv = X[:, 0, None], X[:, 1, None]
+    bmu = None
     for sigma in sigmas:
-        # squared distances without BLAS (tiny 2-D products: threads only cost here)
-        Wf = W.astype(np.float32)
-        du = xu - Wf[None, :, 0]
-        dv = xv - Wf[None, :, 1]
-        bmu = np.argmin(du * du + dv * dv, axis=1)
+        if window > 0:
+            bmu = ordering.chain_assign(X, W, bmu, window)
+        else:
+            # squared distances without BLAS (tiny 2-D products: threads only cost here)
+            Wf = W.astype(np.float32)
+            du = xu - Wf[None, :, 0]
+            dv = xv - Wf[None, :, 1]
+            bmu = np.argmin(du * du + dv * dv, axis=1)
         cnt = np.bincount(bmu, minlength=K).astype(float)
         sx = np.bincount(bmu, weights=X[:, 0], minlength=K)
         sy = np.bincount(bmu, weights=X[:, 1], minlength=K)
-        h = np.exp(-dd / (2.0 * sigma * sigma))
+        h = _neighbourhood(K, float(sigma))
         den = h @ cnt
         ok = den > 1e-12
         W[ok, 0] = (h @ sx)[ok] / den[ok]
         W[ok, 1] = (h @ sy)[ok] / den[ok]
+        if pin:
+            W[fixed] = W0[fixed]
     return W
 
 
@@ -131,6 +164,7 @@ class SOMExtractor(BaseExtractor):
         self.weights_: np.ndarray | None = None
 
     def reset(self) -> None:
+        super().reset()
         self.weights_ = None
 
     def _sigmas(self, n: int, warm: bool) -> np.ndarray:
@@ -140,50 +174,54 @@ class SOMExtractor(BaseExtractor):
             return np.array([c.sigma_end])
         return s0 * (c.sigma_end / s0) ** (np.arange(n) / (n - 1))
 
-    def _curve(self, X: np.ndarray, prep: Any, info: dict, frac: float = 1.0) -> np.ndarray:
+    @property
+    def uses_route(self) -> bool:
+        return self.cfg.init in ("route", "auto")
+
+    def _curve(self, X: np.ndarray, prep: Any, info: dict, frac: float = 1.0,
+               rt: Any = None) -> np.ndarray:
         c = self.cfg
         k = int(round((c.n_nodes or c.n_points) * frac))
         k = max(3, min(k, len(X)))
         whole = frac >= 1.0  # warm start only when the rod is one piece
         warm = bool(c.tracking and whole and self.weights_ is not None
                     and len(self.weights_) == k)
-        skel = False
+        on_route = False
+        fixed = None
         if warm:
             W0 = self.weights_
         elif c.init == "line":
             W0 = line_init(X, k)
         else:
-            start = None
             loops = 0
             if c.init == "auto":
                 loops = mask_loops(prep.mask, c.min_loop_px)
                 if whole and prep.mask is not None:
                     info["loops_found"] = int(loops)  # the pipeline reuses it
-            if loops > 0:
-                from .thinning import skeleton_curve
-
-                start = skeleton_curve(prep, info, min_loop_px=c.min_loop_px)
-                skel = True
-            else:
-                start = mst_init(X, k)
+            on_route = rt is not None and (c.init == "route" or loops > 0)
+            start = rt.points if on_route else mst_init(X, k)
             if c.n_nodes == 0 and c.node_spacing_px > 0:
-                # a long rod gets more nodes (and pixels), so chords stay on the rod
+                # a long rod gets more nodes, so chords stay on the rod
                 k_len = int(round(ordering.arc_length(start)[-1] / c.node_spacing_px * frac))
-                if k_len > k:
-                    k = k_len
-                    X = subsample(prep.pixels, max(c.max_pixels, 12 * k))
+                k = max(k, k_len)
+            if len(X) < 12 * k and rt is not None:
+                # at least 12 pixels per node: fewer leave nodes off the rod's middle
+                X = subsample(rt.pixels, max(c.max_pixels, 12 * k))
             W0 = ordering.resample(start, k)
-        info["skeleton_init"] = skel
+            if on_route:
+                fixed = route_labels(rt, k) != SKELETON
+        info["skeleton_init"] = on_route
         info["n_nodes"] = int(k)
-        warm = warm or skel  # a skeleton start is close: the short (tracking) schedule
+        info["warm_start"] = warm  # started from the previous frame's map
+        warm = warm or on_route  # a route start is close: the short (tracking) schedule
         if c.backend == "numpy":
             n_it = c.tracking_iterations if warm else c.iterations
-            W = batch_som(X, W0, self._sigmas(n_it, warm))
+            W = batch_som(X, W0, self._sigmas(n_it, warm), fixed,
+                          c.search_window if on_route else 0)
         else:
             W = self._minisom(X, W0, warm)
-        info["warm_start"] = warm
         reordered = False
-        if ordering.chain_is_folded(W):
+        if not on_route and ordering.chain_is_folded(W):
             alt = W[ordering.order_points(W)]
             if ordering.arc_length(alt)[-1] < 0.9 * ordering.arc_length(W)[-1]:
                 W, reordered = alt, True

@@ -202,7 +202,7 @@ def test_thinning_goes_straight_through_a_crossing(traversal):
     c = ex.extract(m)
     covered = np.mean(ordering.polyline_distance(eight, c) <= 3.0)
     if traversal == "straight":
-        assert ex.last_info_["straight_walk"] is True
+        assert ex.last_info_["crossings_resolved"] == 1
         assert covered > 0.95
         L = ordering.arc_length(eight)[-1]
         assert abs(ordering.arc_length(c)[-1] - L) < 0.05 * L

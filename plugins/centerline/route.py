@@ -1,0 +1,786 @@
+"""One ordered route through the whole rod: skeleton graph, crossings resolved, gaps bridged.
+
+Every extractor gets the rod's topology from here (``route``), then refines the geometry
+its own way (thinning: the route itself, smoothed; SOM and k-means: nodes / centres started
+on the route, ordered as the route is). Our own design; the crossing rule follows the idea
+of mBEST (Choi et al., RA-L 2023: at an intersection, take the branch pairing of minimal
+bending energy), nothing of its code.
+
+Lengths below are in units of the rod's width ``w`` (pixels, ``2 area / perimeter`` of the
+mask), so one set of limits serves a 4 px sim rod and a 13 px cable in a photograph.
+
+1. **Skeleton.** Holes smaller than ``min_loop_px`` are filled (speckle), the mask is
+   downsampled by ``f = floor(w / downsample_width_px)`` (1 to 4; a wide cable loses
+   nothing, thinning gets f^2 to f^3 times faster) and skeletonized (Zhang's method,
+   scikit-image).
+2. **Graph.** 8-connected skeleton pixels; a diagonal step is dropped where a 4-connected
+   detour exists, so pixel degrees are honest. Pixels of degree >= 3 are junctions;
+   touching junction pixels form one junction *cluster*. The skeleton is cut into
+   *branches* (pixel chains between clusters and free ends).
+3. **Spurs.** A branch from a free end to a cluster shorter than ``spur_w`` w is a thinning
+   artefact (a blunt end, a bump) and is removed; repeated while spurs remain.
+4. **Crossings.** Clusters joined by a branch shorter than ``merge_w`` w are one crossing
+   (two strands crossing at a shallow angle overlap over a few widths: thinning gives two
+   junctions and a shared stub). At a crossing, each incident branch is *trimmed* by
+   ``trim_w`` w (thinning bends the skeleton towards the junction) and gets a *port*: its
+   trimmed end point p and the inward direction d fitted over the next ``tangent_w`` w.
+   Ports are paired by minimal bending: pairing a with b costs theta_a^2 + theta_b^2, the
+   turning angles of the path d_a -> chord (p_b - p_a) -> -d_b (the discrete bending
+   energy of the connection); the pairing (perfect matching, every one enumerated for up
+   to 10 ports, greedy beyond) of least total cost wins. A port may stay unpaired (it is
+   then a free end: a rod end touching the rod, a T) at ``unpaired_cost``; a pair whose
+   cost exceeds ``max_pair_cost`` is never made. Paired ports are joined by a cubic Hermite
+   connector (tangents d_a and -d_b): the path walks straight through the crossing and on
+   along the same strand, loops included. Connector points are labelled ``CROSSING``.
+5. **Chains.** Branches and connectors form chains from free end to free end. A closed
+   chain (no free end: a mis-paired crossing, or an end hidden inside one) is opened at its
+   costliest connector.
+6. **Gaps** (``bridge_gaps``). Chain ends are joined across a gap (the rod under an
+   occluder, another cable on top) when they line up; with D the gap length, theta_a and
+   theta_b the angles between each end's outward tangent (fitted over ``tangent_w`` w) and
+   the gap chord:
+
+   - D <= ``max_gap_w`` w and D <= ``max_gap_frac`` x the visible length of the two chains,
+   - theta_a, theta_b <= ``max_gap_turn_rad``,
+   - (theta_a + theta_b) / D <= ``max_gap_curvature_w`` / w (the bridge's mean curvature).
+
+   Candidate bridges are taken greedily by cost (D / w + theta_a^2 + theta_b^2), each end
+   once, never closing a cycle. Bridge points (cubic Hermite, the gap) are labelled
+   ``INTERPOLATED``; ``info["gaps_bridged"]`` counts them and ``info["gap_px"]`` lists their
+   lengths.
+7. **The route.** With two markers: the chain whose ends lie nearest the two markers
+   (within ``marker_reach_w`` w + the marker offset); otherwise the longest chain. Chains
+   left over are reported (``info["route_dropped_px"]``, their skeleton length).
+
+The route is in frame pixels (u, v), one point per skeleton pixel (times f), with a
+``labels`` array (K,): ``SKELETON``, ``CROSSING`` or ``INTERPOLATED``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "CROSSING",
+    "INTERPOLATED",
+    "SKELETON",
+    "Route",
+    "RouteConfig",
+    "hermite",
+    "route",
+    "route_labels",
+    "skeleton_of",
+]
+
+SKELETON, CROSSING, INTERPOLATED = 0, 1, 2
+
+
+@dataclass
+class RouteConfig:
+    """Limits of the route (lengths in rod widths w, angles in radians); see the module doc."""
+
+    downsample_width_px: float = 4.5  # skeleton on the mask downsampled by floor(w / this)
+    max_downsample: int = 4
+    spur_w: float = 1.5
+    merge_w: float = 2.5
+    overlap_w: float = 15.0  # a shared stub between two Y junctions up to this long
+    overlap_turn_rad: float = 0.8  # Y: both branches within 46 deg of the stub's direction
+    trim_w: float = 1.0
+    tangent_w: float = 2.0
+    unpaired_cost: float = 2.5  # cost of leaving one port unpaired (theta^2 units)
+    max_pair_cost: float = 6.0  # ~ two turns of 100 deg: never paired
+    bridge_gaps: bool = True
+    max_gap_w: float = 20.0
+    max_gap_frac: float = 0.35
+    max_gap_turn_rad: float = 0.8  # 46 deg between each end's tangent and the gap chord
+    max_gap_curvature_w: float = 0.25  # mean curvature of a bridge <= 0.25 / w
+    marker_reach_w: float = 6.0
+    min_piece_w: float = 2.0  # chains shorter than this x w are never the route
+
+    def validate(self) -> None:
+        for k in ("downsample_width_px", "spur_w", "merge_w", "tangent_w", "max_gap_w",
+                  "max_gap_frac", "max_gap_turn_rad", "max_gap_curvature_w",
+                  "marker_reach_w"):
+            if not getattr(self, k) > 0:
+                raise ValueError(f"route.{k} must be > 0, got {getattr(self, k)}")
+        for k in ("trim_w", "unpaired_cost", "max_pair_cost", "min_piece_w"):
+            if getattr(self, k) < 0:
+                raise ValueError(f"route.{k} must be >= 0, got {getattr(self, k)}")
+        if not 1 <= self.max_downsample <= 8:
+            raise ValueError(f"route.max_downsample must be in [1, 8], got "
+                             f"{self.max_downsample}")
+
+
+@dataclass
+class Route:
+    """points: (K, 2) frame pixels (u, v) in order; labels: (K,) SKELETON / CROSSING /
+    INTERPOLATED; width: rod width w (px); info: diagnostics (see the module doc)."""
+
+    points: np.ndarray
+    labels: np.ndarray
+    width: float
+    info: dict[str, Any]
+    pixels: np.ndarray | None = None  # the rod's mask pixels along the route (pipeline)
+
+
+# ---------------------------------------------------------------------------- skeleton
+def _outline(mask: np.ndarray, min_loop_px: int) -> tuple[np.ndarray, float, int]:
+    """One contour pass over the bool ``mask``: (the mask with holes smaller than
+    ``min_loop_px`` filled, the rod width 2 area / perimeter, the number of larger holes:
+    the rod's closed loops)."""
+    import cv2
+
+    m8 = mask.astype(np.uint8)
+    contours, hier = cv2.findContours(m8, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    if hier is None:
+        return mask, 1.0, 0
+    small, per, loops = [], 0.0, 0
+    for c, h in zip(contours, hier[0], strict=True):
+        if h[3] >= 0 and cv2.contourArea(c) < min_loop_px:
+            small.append(c)
+            continue
+        per += cv2.arcLength(c, True)
+        loops += int(h[3] >= 0)
+    if small:
+        cv2.drawContours(m8, small, -1, 1, -1)
+        mask = m8 > 0
+    area = float(cv2.countNonZero(m8))
+    return mask, max(1.0, 2.0 * area / max(per, 1.0)), loops
+
+
+def skeleton_of(mask: np.ndarray, f: int) -> np.ndarray:
+    """(n, 2) float pixel coordinates (u, v) in ``mask``'s frame of the skeleton of the bool
+    ``mask`` computed on the mask downsampled by the integer factor ``f`` (pixel centres
+    mapped back: u = f u' + (f - 1) / 2), as a bool image of the small grid too."""
+    from skimage.morphology import skeletonize
+
+    if f > 1:
+        import cv2
+
+        h, w = mask.shape
+        H, W = -(-h // f) * f, -(-w // f) * f
+        m8 = np.zeros((H, W), np.uint8)
+        m8[:h, :w] = mask
+        small = cv2.resize(m8 * 255, (W // f, H // f), interpolation=cv2.INTER_AREA) >= 128
+    else:
+        small = mask
+    return skeletonize(small)
+
+
+_DIRS = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
+
+
+def _neighbours(sk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Skeleton pixels (n, 2) as (v, u) and their neighbour table (n, 8) (-1: none); a
+    diagonal neighbour is left out when a side neighbour connects to it as well."""
+    vv, uu = np.nonzero(sk)
+    n = len(vv)
+    h, w = sk.shape
+    lab = np.full((h + 2, w + 2), -1, dtype=np.int64)
+    lab[vv + 1, uu + 1] = np.arange(n)
+    nb = np.empty((n, 8), dtype=np.int64)
+    for k, (dv, du) in enumerate(_DIRS):
+        nb[:, k] = lab[vv + 1 + dv, uu + 1 + du]
+    for k in range(4, 8):
+        dv, du = _DIRS[k]
+        side = (lab[vv + 1, uu + 1 + du] >= 0) | (lab[vv + 1 + dv, uu + 1] >= 0)
+        nb[side, k] = -1
+    return np.column_stack([vv, uu]), nb
+
+
+# ---------------------------------------------------------------------------- graph
+@dataclass
+class _Branch:
+    px: list[int]  # pixel indices in order
+    a: int  # vertex at px[0]: cluster id >= 0, or -1 - pixel for a free end
+    b: int
+    length: float
+    alive: bool = True
+
+
+def _trace(nb: np.ndarray) -> tuple[list[_Branch], np.ndarray, list[list[int]]]:
+    """Cut the skeleton into branches. Returns (branches, cluster id per pixel (-1: none),
+    junction pixels per cluster)."""
+    n = len(nb)
+    valid = nb >= 0
+    degv = valid.sum(axis=1)
+    deg = degv.tolist()
+    srt = -np.sort(-nb, axis=1)  # valid neighbours first
+    n1 = srt[:, 0].tolist()
+    n2 = srt[:, 1].tolist()
+    nodes = np.flatnonzero(degv != 2).tolist()
+    node_nb = {p: [int(x) for x in nb[p][valid[p]]] for p in nodes}
+    cl = [-1] * n
+    clusters: list[list[int]] = []
+    for p in nodes:
+        if deg[p] >= 3 and cl[p] < 0:
+            cid = len(clusters)
+            stack, members = [p], []
+            cl[p] = cid
+            while stack:
+                x = stack.pop()
+                members.append(x)
+                for y in node_nb[x]:
+                    if deg[y] >= 3 and cl[y] < 0:
+                        cl[y] = cid
+                        stack.append(y)
+            clusters.append(members)
+    is_node = (degv != 2).tolist()
+    seen_edge: set[tuple[int, int]] = set()
+    branches: list[_Branch] = []
+    done = is_node[:]
+    for p in nodes:
+        vp = cl[p] if cl[p] >= 0 else -1 - p
+        for q in node_nb[p]:
+            if (p, q) in seen_edge or (cl[p] >= 0 and cl[p] == cl[q]):
+                continue
+            path = [p, q]
+            prev, cur = p, q
+            while not is_node[cur]:
+                done[cur] = True
+                a = n1[cur]
+                nxt = n2[cur] if a == prev else a
+                prev, cur = cur, nxt
+                path.append(cur)
+            seen_edge.add((path[-1], path[-2]))
+            vq = cl[cur] if cl[cur] >= 0 else -1 - cur
+            branches.append(_Branch(path, vp, vq, 0.0))
+        if deg[p] == 0:
+            branches.append(_Branch([p], vp, vp, 0.0))
+    for p in range(n):  # closed rings without any node
+        if done[p]:
+            continue
+        path = [p]
+        done[p] = True
+        prev, cur = p, n1[p]
+        while not done[cur]:
+            done[cur] = True
+            path.append(cur)
+            a = n1[cur]
+            nxt = n2[cur] if a == prev else a
+            prev, cur = cur, nxt
+        path.append(p)
+        vid = -2 - n - len(branches)
+        branches.append(_Branch(path, vid, vid, 0.0))
+    return branches, np.asarray(cl), clusters
+
+
+def route_labels(rt: Route, k: int) -> np.ndarray:
+    """(k,) labels of k points equidistant along the route (the label of the route point
+    at the same arc length)."""
+    P = rt.points
+    if len(P) < 2:
+        return np.full(k, SKELETON)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+    t = np.linspace(0.0, s[-1], k)
+    idx = np.clip(np.searchsorted(s, t), 0, len(P) - 1)
+    return np.asarray(rt.labels)[idx]
+
+
+def _path_length(P: np.ndarray) -> float:
+    if len(P) < 2:
+        return 0.0
+    d = np.diff(P, axis=0)
+    return float(np.sqrt((d * d).sum(axis=1)).sum())
+
+
+def hermite(p0: np.ndarray, t0: np.ndarray, p1: np.ndarray, t1: np.ndarray,
+            step: float = 1.0) -> np.ndarray:
+    """Interior points (m, 2) of the cubic Hermite curve from p0 (unit tangent t0) to p1
+    (unit tangent t1), tangent magnitudes = the chord length, about ``step`` px apart
+    (end points excluded)."""
+    D = float(np.linalg.norm(p1 - p0))
+    m = int(max(0, math.ceil(D / max(step, 1e-6)) - 1))
+    if m == 0:
+        return np.zeros((0, 2))
+    s = np.linspace(0.0, 1.0, m + 2)[1:-1, None]
+    h00 = 2 * s**3 - 3 * s**2 + 1
+    h10 = s**3 - 2 * s**2 + s
+    h01 = -2 * s**3 + 3 * s**2
+    h11 = s**3 - s**2
+    return h00 * p0 + h10 * D * t0 + h01 * p1 + h11 * D * t1
+
+
+def _angle(a: np.ndarray, b: np.ndarray) -> float:
+    na, nb_ = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+    if na < 1e-9 or nb_ < 1e-9:
+        return 0.0
+    c = float(a @ b) / (na * nb_)
+    return math.acos(max(-1.0, min(1.0, c)))
+
+
+def _direction(P: np.ndarray, k: int) -> np.ndarray:
+    """Unit direction from P[min(k, K-1)] to P[0] (P ordered away from the end)."""
+    q = P[min(k, len(P) - 1)]
+    d = P[0] - q
+    n = float(np.linalg.norm(d))
+    if n < 1e-9 and len(P) >= 2:
+        d = P[0] - P[-1]
+        n = float(np.linalg.norm(d))
+    return d / n if n > 1e-9 else np.array([1.0, 0.0])
+
+
+def _matchings(k: int):
+    """Every matching of k items into pairs and singletons, as lists of pairs/singles."""
+    if k == 0:
+        yield []
+        return
+    rest = list(range(1, k))
+    for sub in _matchings_of(rest):
+        yield [(0,)] + sub
+    for j in rest:
+        others = [x for x in rest if x != j]
+        for sub in _matchings_of(others):
+            yield [(0, j)] + sub
+
+
+def _matchings_of(items: list[int]):
+    if not items:
+        yield []
+        return
+    a, rest = items[0], items[1:]
+    for sub in _matchings_of(rest):
+        yield [(a,)] + sub
+    for j in rest:
+        others = [x for x in rest if x != j]
+        for sub in _matchings_of(others):
+            yield [(a, j)] + sub
+
+
+def _pair_ports(cost: np.ndarray, single: float, max_cost: float) -> list[tuple[int, int]]:
+    """Pairs of least total cost (pairs above ``max_cost`` forbidden; a singleton costs
+    ``single``). Exhaustive for up to 10 ports, greedy beyond."""
+    k = len(cost)
+    if k <= 1:
+        return []
+    if k <= 8:
+        best, best_c = [], single * k
+        for m in _matchings_of(list(range(k))):
+            c = 0.0
+            ok = True
+            for t in m:
+                if len(t) == 1:
+                    c += single
+                else:
+                    cij = cost[t[0], t[1]]
+                    if cij > max_cost:
+                        ok = False
+                        break
+                    c += cij
+                if c >= best_c:
+                    ok = False
+                    break
+            if ok and c < best_c:
+                best, best_c = [t for t in m if len(t) == 2], c
+        return best
+    out, used = [], set()
+    order = np.dstack(np.unravel_index(np.argsort(cost, axis=None), cost.shape))[0]
+    for i, j in order:
+        i, j = int(i), int(j)
+        if i >= j or i in used or j in used or cost[i, j] > min(max_cost, 2 * single):
+            continue
+        out.append((i, j))
+        used.update((i, j))
+    return out
+
+
+# ---------------------------------------------------------------------------- route
+def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 50,
+          markers: np.ndarray | None = None, width: float | None = None) -> Route:
+    """The ordered route through the rod in the bool ``mask`` (its own pixel frame); see
+    the module doc. ``markers``: (2, 2) marker centres (u, v) in the mask's frame or None.
+    Raises ValueError for an empty mask."""
+    cfg = cfg or RouteConfig()
+    mask = np.ascontiguousarray(mask, dtype=bool)
+    if not mask.any():
+        raise ValueError("route: empty mask")
+    info: dict[str, Any] = {}
+    import cv2
+
+    u0, v0, bw, bh = cv2.boundingRect(mask.view(np.uint8) if mask.dtype == bool
+                                      else (mask != 0).view(np.uint8))
+    crop, w_est, loops = _outline(mask[v0:v0 + bh, u0:u0 + bw], min_loop_px)
+    w = float(width) if width else w_est
+    info["loops_found"] = loops
+    f = int(min(cfg.max_downsample, max(1, math.floor(w / cfg.downsample_width_px))))
+    sk = skeleton_of(crop, f)
+    if not sk.any():
+        sk = skeleton_of(crop, 1)
+        f = 1
+    info["rod_width_px"] = w
+    info["skeleton_scale"] = f
+    pix_vu, nb = _neighbours(sk)
+    off = np.array([u0 + (f - 1) / 2.0, v0 + (f - 1) / 2.0])
+    P = pix_vu[:, ::-1].astype(float) * f + off  # (n, 2) frame (u, v)
+    branches, cl, clusters = _trace(nb)
+    info["skeleton_px"] = int(len(P))
+    for b in branches:
+        b.length = _path_length(P[b.px])
+
+    # --- spurs: free end -> cluster, short
+    def cluster_degree() -> dict[int, int]:
+        d: dict[int, int] = {}
+        for b in branches:
+            if b.alive:
+                for v in (b.a, b.b):
+                    if v >= 0:
+                        d[v] = d.get(v, 0) + 1
+        return d
+
+    spur_len = cfg.spur_w * w
+    n_spurs = 0
+    for _ in range(4):
+        deg = cluster_degree()
+        removed = False
+        for b in branches:
+            if not b.alive or b.length >= spur_len:
+                continue
+            ends = (b.a, b.b)
+            free = [v for v in ends if v < 0]
+            at = [v for v in ends if v >= 0]
+            if len(free) == 1 and len(at) == 1 and deg.get(at[0], 0) >= 3:
+                b.alive = False
+                deg[at[0]] -= 1
+                n_spurs += 1
+                removed = True
+        if not removed:
+            break
+    info["spurs_removed"] = n_spurs
+
+    # --- merge clusters joined by short branches (one crossing), drop tiny self-loops
+    parent = list(range(len(clusters)))
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    merge_len = cfg.merge_w * w
+    for b in branches:
+        if b.alive and b.a >= 0 and b.b >= 0 and b.length < merge_len:
+            if find(b.a) != find(b.b) or b.length < 1.5 * w:
+                parent[find(b.a)] = find(b.b)
+                b.alive = False
+    # a longer shared stub between two 3-way junctions where, at both, the two other
+    # branches arrive side by side along the stub (a Y at each end): two strands crossing
+    # at a shallow angle, overlapping along the stub -- one crossing, the stub is internal
+    at_cluster: dict[int, list[tuple[_Branch, int]]] = {}
+    for b in branches:
+        if b.alive:
+            for e, v in ((0, b.a), (1, b.b)):
+                if v >= 0:
+                    at_cluster.setdefault(find(v), []).append((b, e))
+    k_near = max(1, int(round(cfg.trim_w * w / f)))
+    k_far = k_near + max(2, int(round(cfg.tangent_w * w / f)))
+
+    def arrival(b: _Branch, e: int) -> np.ndarray:
+        """Unit direction of travel along b into its cluster at end e."""
+        Q = P[b.px] if e == 0 else P[b.px[::-1]]
+        i1 = min(k_near, len(Q) - 1)
+        i2 = min(k_far, len(Q) - 1)
+        d = Q[i1] - Q[i2]
+        n_ = float(np.linalg.norm(d))
+        return d / n_ if n_ > 1e-9 else np.zeros(2)
+
+    ymax = cfg.overlap_turn_rad
+    for b in branches:
+        if not (b.alive and b.a >= 0 and b.b >= 0 and b.length < cfg.overlap_w * w):
+            continue
+        ca, cb = find(b.a), find(b.b)
+        if ca == cb or len(at_cluster.get(ca, ())) != 3 or len(at_cluster.get(cb, ())) != 3:
+            continue
+        y_shape = True
+        for c, e in ((ca, 0), (cb, 1)):
+            leave = -arrival(b, e)  # leaving the cluster along the stub
+            others = [arrival(x, ex) for x, ex in at_cluster[c] if x is not b]
+            if len(others) != 2 or any(_angle(o, leave) > ymax for o in others):
+                y_shape = False
+        if y_shape:
+            parent[ca] = cb
+            b.alive = False
+            info["overlaps_merged"] = info.get("overlaps_merged", 0) + 1
+    for b in branches:
+        if b.a >= 0:
+            b.a = find(b.a)
+        if b.b >= 0:
+            b.b = find(b.b)
+    junction_px: dict[int, list[int]] = {}
+    for cid, members in enumerate(clusters):
+        junction_px.setdefault(find(cid), []).extend(members)
+
+    alive = [b for b in branches if b.alive and len(b.px)]
+    Pb = [P[b.px] for b in alive]
+    # --- ports at every cluster
+    trim = cfg.trim_w * w
+    tan = max(3.0, cfg.tangent_w * w)
+    # per branch: start/end index after trimming; ports: (branch idx, end 0/1)
+    lo = [0] * len(alive)
+    hi = [len(b.px) - 1 for b in alive]
+    ports: dict[int, list[tuple[int, int]]] = {}
+    for i, b in enumerate(alive):
+        for e, v in ((0, b.a), (1, b.b)):
+            if v >= 0:
+                ports.setdefault(v, []).append((i, e))
+    for v, plist in ports.items():
+        J = P[junction_px[v]]
+        extent = float(np.ptp(J, axis=0).max()) if len(J) > 1 else 0.0
+        k_max = int((trim + extent) / f) + 3  # the trimmed part lies within this many px
+        for i, e in plist:
+            Q = Pb[i] if e == 0 else Pb[i][::-1]
+            Qh = Q[:k_max]
+            dmin = np.sqrt(((Qh[:, None, :] - J[None, :, :]) ** 2).sum(-1)).min(axis=1)
+            far = np.flatnonzero(dmin > trim)
+            k = int(far[0]) if len(far) else len(Qh) - 1
+            k = min(k, (len(Q) - 1) // 2 if (alive[i].a >= 0 and alive[i].b >= 0)
+                    else len(Q) - 1)
+            if e == 0:
+                lo[i] = max(lo[i], k)
+            else:
+                hi[i] = min(hi[i], len(Q) - 1 - k)
+    for i in range(len(alive)):
+        if hi[i] < lo[i]:
+            lo[i] = hi[i] = (lo[i] + hi[i]) // 2
+
+    def seg(i: int) -> np.ndarray:
+        return Pb[i][lo[i]:hi[i] + 1]
+
+    def end_point_dir(i: int, e: int) -> tuple[np.ndarray, np.ndarray, float]:
+        """End point of branch i's kept part at end e, outward unit direction, and the
+        skeleton step there (px per index)."""
+        S = seg(i)
+        if e == 1:
+            S = S[::-1]
+        kk = max(2, int(round(tan / f)))
+        return S[0], _direction(S, kk), float(f)
+
+    # pairing
+    partner: dict[tuple[int, int], tuple[int, int]] = {}
+    pair_cost: dict[tuple[int, int], float] = {}
+    n_crossings = 0
+    n_junctions = 0
+    for plist in ports.values():
+        k = len(plist)
+        if k >= 3:
+            n_junctions += 1
+        if k < 2:
+            continue
+        pts = []
+        for i, e in plist:
+            p, d_out, _ = end_point_dir(i, e)
+            pts.append((p, d_out))  # d_out points into the crossing
+        C = np.full((k, k), np.inf)
+        for a in range(k):
+            for b in range(a + 1, k):
+                pa, da = pts[a]
+                pb, db = pts[b]
+                chord = pb - pa
+                if np.linalg.norm(chord) < 1e-6:
+                    ta, tb = _angle(da, -db), 0.0
+                else:
+                    ta, tb = _angle(da, chord), _angle(chord, -db)
+                C[a, b] = C[b, a] = ta * ta + tb * tb
+        pairs = _pair_ports(C, cfg.unpaired_cost, cfg.max_pair_cost)
+        if len(pairs) >= 2:
+            n_crossings += 1
+        for a, b in pairs:
+            partner[plist[a]] = plist[b]
+            partner[plist[b]] = plist[a]
+            pair_cost[plist[a]] = pair_cost[plist[b]] = float(C[a, b])
+    info["junctions"] = n_junctions
+    info["crossings_resolved"] = n_crossings
+
+    # --- chains: walk branches through the pairings
+    def connector(i: int, e: int, j: int, ej: int) -> np.ndarray:
+        p0, d0, _ = end_point_dir(i, e)
+        p1, d1, _ = end_point_dir(j, ej)
+        return hermite(p0, d0, p1, -d1)
+
+    used = [False] * len(alive)
+    chains: list[tuple[list[np.ndarray], list[np.ndarray], list[float]]] = []
+
+    def walk(i0: int, e0: int) -> tuple[list[np.ndarray], list[np.ndarray], list[float]]:
+        """From branch i0 entered at its end e0, follow the pairings."""
+        parts, labs, costs = [], [], []
+        i, e = i0, e0
+        while True:
+            used[i] = True
+            S = seg(i)
+            if e == 1:
+                S = S[::-1]
+            parts.append(S)
+            labs.append(np.full(len(S), SKELETON))
+            out = (i, 1 - e)
+            nxt = partner.get(out)
+            if nxt is None or used[nxt[0]]:
+                if nxt is not None and nxt[0] == i0 and nxt[1] == e0:
+                    costs.append(pair_cost.get(out, 0.0))  # closed
+                    parts.append(connector(out[0], out[1], *nxt))
+                    labs.append(np.full(len(parts[-1]), CROSSING))
+                    costs.append(-1.0)  # marker: the chain is closed
+                break
+            H = connector(out[0], out[1], *nxt)
+            parts.append(H)
+            labs.append(np.full(len(H), CROSSING))
+            costs.append(pair_cost.get(out, 0.0))
+            i, e = nxt
+        return parts, labs, costs
+
+    for i in range(len(alive)):  # chains from free ends first
+        if used[i]:
+            continue
+        for e in (0, 1):
+            if partner.get((i, e)) is None:
+                chains.append(walk(i, e))
+                break
+    for i in range(len(alive)):  # what is left are closed chains
+        if not used[i]:
+            parts, labs, costs = walk(i, 0)
+            closed = bool(costs and costs[-1] == -1.0)
+            if closed:
+                # open at the costliest connector: rotate the parts to start after it
+                costs = costs[:-1]
+                cidx = list(range(1, len(parts), 2))  # connectors sit between branches
+                if cidx and len(costs) == len(cidx):
+                    worst = cidx[int(np.argmax(costs))]
+                    parts = parts[worst + 1:] + parts[:worst]
+                    labs = labs[worst + 1:] + labs[:worst]
+            chains.append((parts, labs, costs))
+    info["closed_chains"] = sum(1 for c in chains if c[2] and c[2][-1] == -1.0)
+
+    polys = []
+    for parts, labs, _ in chains:
+        parts = [p for p in parts if len(p)]
+        lb = [x for x in labs if len(x)]
+        if not parts:
+            continue
+        Pc = np.vstack(parts)
+        Lc = np.concatenate(lb)
+        polys.append([Pc, Lc])
+
+    # --- gaps
+    def length_of(Pc: np.ndarray) -> float:
+        return _path_length(Pc)
+
+    lengths = [length_of(p[0]) for p in polys]
+    n_bridged, gap_px = 0, []
+    if cfg.bridge_gaps and len(polys) > 1:
+        kk = max(2, int(round(tan / f)))
+        ends = []  # (chain, end 0/1, point, outward dir)
+        for ci, (Pc, _) in enumerate(polys):
+            if lengths[ci] < cfg.min_piece_w * w:
+                continue
+            ends.append((ci, 0, Pc[0], _direction(Pc, kk)))
+            ends.append((ci, 1, Pc[-1], _direction(Pc[::-1], kk)))
+        cands = []
+        for x in range(len(ends)):
+            for y in range(x + 1, len(ends)):
+                ca, ea, pa, da = ends[x]
+                cb, eb, pb, db = ends[y]
+                if ca == cb:
+                    continue
+                g = pb - pa
+                D = float(np.linalg.norm(g))
+                if D < 1e-6:
+                    ta = tb = 0.0
+                else:
+                    ta, tb = _angle(da, g), _angle(db, -g)
+                vis = lengths[ca] + lengths[cb]
+                if D > cfg.max_gap_w * w or D > cfg.max_gap_frac * vis:
+                    continue
+                if ta > cfg.max_gap_turn_rad or tb > cfg.max_gap_turn_rad:
+                    continue
+                if D > 1e-6 and (ta + tb) / D > cfg.max_gap_curvature_w / w:
+                    continue
+                cands.append((D / w + ta * ta + tb * tb, x, y, D))
+        cands.sort()
+        uf = list(range(len(polys)))
+
+        def root(x: int) -> int:
+            while uf[x] != x:
+                uf[x] = uf[uf[x]]
+                x = uf[x]
+            return x
+
+        link: dict[tuple[int, int], tuple[int, int, float]] = {}
+        for _, x, y, D in cands:
+            ca, ea = ends[x][0], ends[x][1]
+            cb, eb = ends[y][0], ends[y][1]
+            if (ca, ea) in link or (cb, eb) in link or root(ca) == root(cb):
+                continue
+            uf[root(ca)] = root(cb)
+            link[(ca, ea)] = (cb, eb, D)
+            link[(cb, eb)] = (ca, ea, D)
+        # assemble the linked groups into single polylines
+        if link:
+            new_polys, new_len, seen = [], [], set()
+            for ci in range(len(polys)):
+                if ci in seen:
+                    continue
+                # find a group end: walk to a chain end without a link
+                cur, ent = ci, 0
+                visited = {ci}
+                while (cur, ent) in link:
+                    nc, ne, _ = link[(cur, ent)]
+                    if nc in visited:
+                        break
+                    visited.add(nc)
+                    cur, ent = nc, 1 - ne
+                # cur is a group end; its end ``ent`` is free: walk from there
+                parts, labs = [], []
+                c, e = cur, ent
+                total = 0.0
+                while True:
+                    seen.add(c)
+                    Pc, Lc = polys[c]
+                    if e == 1:
+                        Pc, Lc = Pc[::-1], Lc[::-1]
+                    if parts:
+                        d_end = _direction(parts[-1][::-1], kk)  # travel direction
+                        d_next = _direction(Pc, kk)  # outward at the next chain's entry
+                        H = hermite(parts[-1][-1], d_end, Pc[0], -d_next)
+                        parts.append(H)
+                        labs.append(np.full(len(H), INTERPOLATED))
+                    parts.append(Pc)
+                    labs.append(Lc)
+                    total += lengths[c]
+                    nxt = link.get((c, 1 - e))
+                    if nxt is None:
+                        break
+                    n_bridged += 1
+                    gap_px.append(float(nxt[2]))
+                    c, e = nxt[0], nxt[1]
+                    if c in seen:
+                        break
+                new_polys.append([np.vstack(parts), np.concatenate(labs)])
+                new_len.append(total)
+            polys, lengths = new_polys, new_len
+    info["gaps_bridged"] = n_bridged
+    info["gap_px"] = gap_px
+
+    # --- choose the route
+    if not polys:
+        raise ValueError("route: no skeleton path")
+    choice = int(np.argmax(lengths))
+    if markers is not None and len(markers) == 2 and len(polys) > 1:
+        reach = cfg.marker_reach_w * w
+        best = None
+        for ci, (Pc, _) in enumerate(polys):
+            if lengths[ci] < cfg.min_piece_w * w:
+                continue
+            a, b = Pc[0], Pc[-1]
+            d = min(np.linalg.norm(a - markers[0]) + np.linalg.norm(b - markers[1]),
+                    np.linalg.norm(a - markers[1]) + np.linalg.norm(b - markers[0]))
+            if d <= 2 * reach and (best is None or (d, -lengths[ci]) < best[0]):
+                best = ((d, -lengths[ci]), ci)
+        if best is not None:
+            choice = best[1]
+    Pc, Lc = polys[choice]
+    info["route_chains"] = len(polys)
+    info["route_dropped_px"] = float(sum(lengths) - lengths[choice])
+    info["interpolated_px"] = float(np.count_nonzero(Lc == INTERPOLATED)) * 1.0
+    return Route(Pc, Lc, w, info)
