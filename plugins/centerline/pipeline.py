@@ -178,8 +178,9 @@ class BaseExtractor(Plugin):
         """The servo loop's entry point: ``extract`` with ``info["reference_px"]`` (first
         end), the ends kept from ``previous`` (never swapped), and every plausibility
         check: the markers ``info["markers_px"]`` (else those found), the jump from
-        ``previous`` and the learned or given expected length. Plausible lengths are
-        remembered for learning."""
+        ``previous`` and the expected length: ``info["rod_length_px"]`` when the backend
+        knows it, else ``plausibility.expected_length_px``, else learned. Plausible
+        lengths are remembered for learning."""
         info = info or {}
         ref = info.get("reference_px")
         c, ctx = self._extract(image, ref)
@@ -189,15 +190,19 @@ class BaseExtractor(Plugin):
                 self.last_info_["reversed_to_previous"] = True
         mk = info.get("markers_px")
         self._check(c, ctx, None if mk is None else np.asarray(mk, float), previous,
-                    learn=True)
+                    learn=True, given_length=info.get("rod_length_px"))
         return c
 
-    def _check(self, c: np.ndarray, ctx: dict, markers, previous, learn: bool) -> None:
+    def _check(self, c: np.ndarray, ctx: dict, markers, previous, learn: bool,
+               given_length: float | None = None) -> None:
         pc = self.cfg.plausibility
         info = self.last_info_
         exp = learned_length(self.lengths_, pc) if learn else float(pc.expected_length_px)
+        if given_length:
+            exp = float(given_length)
         mk = markers if markers is not None else ctx["markers"]
-        ms = measure(c, ctx["mask"], ctx["offset"], ctx["width"], mk, previous, exp)
+        ms = measure(c, ctx["mask"], ctx["offset"], ctx["width"], mk, previous, exp,
+                     ctx["skeleton"])
         info["interpolated"] = ms.pop("off_mask")
         info["plausibility"] = ms
         if not pc.enabled:
@@ -264,12 +269,13 @@ class BaseExtractor(Plugin):
         info["curve_ms"] = 1e3 * (t2 - t1)
         info["ms"] = 1e3 * (time.perf_counter() - t0)
         ctx = {"mask": prep.mask, "offset": prep.offset, "width": 2.0 * half_w,
-               "markers": prep.markers}
+               "markers": prep.markers,
+               "skeleton": None if rt is None else rt.skeleton}
         return c, ctx
 
     def _route(self, prep: Prepared, info: dict) -> Route:
         """The rod's route in frame pixels, with ``rt.pixels``: the mask's pixels along it
-        (within w + 2 px; clutter and pieces the route left out are not rod)."""
+        (within w / 2 + 2 px)."""
         import cv2
 
         cfg = self.cfg
@@ -281,17 +287,17 @@ class BaseExtractor(Plugin):
             raise ObservationError(f"{type(self).__name__}: {exc}") from exc
         info.update(rt.info)
         rt.points = rt.points + off
+        rt.skeleton = rt.skeleton + off
         m8 = prep.mask.view(np.uint8) if prep.mask.flags.c_contiguous \
             else prep.mask.astype(np.uint8)
-        if info["route_dropped_px"] > 0 or info.get("n_components_kept", 1) > 1:
-            band = np.zeros_like(m8)
-            pts = np.round((rt.points - off) * 4).astype(np.int32).reshape(-1, 1, 2)
-            cv2.polylines(band, [pts], False, 1, int(round(2 * rt.width + 4)), cv2.LINE_8, 2)
-            pts_px = cv2.findNonZero(cv2.bitwise_and(band, m8))
-            rt.pixels = (prep.pixels if pts_px is None
-                         else pts_px.reshape(-1, 2).astype(float) + off)
-        else:
-            rt.pixels = prep.pixels
+        # the rod's pixels: within w / 2 + 2 px of the route (blobs on the rod, clutter
+        # touching it and pieces the route left out would pull nodes and centres away)
+        band = np.zeros_like(m8)
+        pts = np.round((rt.points - off) * 4).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(band, [pts], False, 1, int(round(rt.width + 4)), cv2.LINE_8, 2)
+        pts_px = cv2.findNonZero(cv2.bitwise_and(band, m8))
+        rt.pixels = (prep.pixels if pts_px is None
+                     else pts_px.reshape(-1, 2).astype(float) + off)
         return rt
 
     def _curve_by_pieces(self, prep: Prepared, info: dict, reference_px) -> np.ndarray:

@@ -9,9 +9,11 @@ measured value, the limit and the key that sets it.
 
 Measured (``measure``; ``info["plausibility"]`` of the extractor holds the values):
 
-* ``mask_coverage``: the fraction of the rod mask's pixels within ``w / 2 + 2`` px of the
-  centerline (w: rod width). A stub or a path that skips part of the rod leaves much of
-  the mask uncovered. Limit ``min_mask_coverage``.
+* ``mask_coverage``: the fraction of the rod's skeleton (the route's skeleton branches of
+  rod width: spurs and clutter-wide or -thin branches are not rod) within ``w / 2 + 2`` px
+  of the centerline (w: rod width); for the variants without the route, the fraction of
+  the mask's pixels. A stub or a path that skips part of the rod leaves much of it
+  uncovered. Limit ``min_mask_coverage``.
 * ``off_mask_frac`` / ``off_mask_run``: the fraction of the centerline's points farther
   than ``max(1.5, w / 4)`` px from every rod pixel, and the longest run of such points as a
   fraction of the centerline's length (continuity: a bridged gap, a chord across a hidden
@@ -54,14 +56,14 @@ class PlausibilityConfig:
     turns every check off; a limit of 0 (or >= 1 for a fraction maximum) turns one off."""
 
     enabled: bool = True
-    min_mask_coverage: float = 0.6
-    max_off_mask_frac: float = 0.3
-    max_off_mask_run: float = 0.25
-    max_end_marker_rel: float = 0.15
+    min_mask_coverage: float = 0.5
+    max_off_mask_frac: float = 0.4
+    max_off_mask_run: float = 0.4
+    max_end_marker_rel: float = 0.1
     expected_length_px: float = 0.0  # 0: learned in the loop from the first good frames
     learn_frames: int = 3
-    min_length_ratio: float = 0.75
-    max_length_ratio: float = 1.35
+    min_length_ratio: float = 0.85
+    max_length_ratio: float = 1.15
     max_jump_rel: float = 0.15
 
     def validate(self) -> None:
@@ -85,10 +87,13 @@ def _length(c: np.ndarray) -> float:
 
 def measure(c: np.ndarray, mask: np.ndarray, offset, width: float,
             markers: np.ndarray | None = None, previous: np.ndarray | None = None,
-            expected_length: float = 0.0) -> dict[str, Any]:
+            expected_length: float = 0.0, skeleton: np.ndarray | None = None
+            ) -> dict[str, Any]:
     """The measures of the module docstring for the centerline c (N, 2) frame pixels
     against the bool rod ``mask`` (h, w) whose top-left corner is at ``offset`` (u0, v0)
-    in the frame. ``markers``: (2, 2) frame pixels or None; ``previous``: (N, 2) or None."""
+    in the frame. ``markers``: (2, 2) frame pixels or None; ``previous``: (N, 2) or None;
+    ``skeleton``: (M, 2) frame pixels of the rod's skeleton (the route's), or None (then
+    the coverage is of the mask's pixels)."""
     import cv2
 
     c = np.asarray(c, dtype=float)
@@ -104,8 +109,16 @@ def measure(c: np.ndarray, mask: np.ndarray, offset, width: float,
     band = np.zeros_like(m8)
     pts = np.round(q * 4).astype(np.int32).reshape(-1, 1, 2)
     cv2.polylines(band, [pts], False, 1, max(1, int(round(2 * r))), cv2.LINE_8, 2)
-    out["mask_coverage"] = (float(cv2.countNonZero(cv2.bitwise_and(band, m8)))
-                            / max(n_mask, 1))
+    if skeleton is not None and len(skeleton):
+        k = np.round(np.asarray(skeleton, float) - np.asarray(offset, float)).astype(int)
+        h, w = band.shape
+        ok = (k[:, 0] >= 0) & (k[:, 0] < w) & (k[:, 1] >= 0) & (k[:, 1] < h)
+        hit = np.zeros(len(k), bool)
+        hit[ok] = band[k[ok, 1], k[ok, 0]] > 0
+        out["mask_coverage"] = float(np.mean(hit))
+    else:
+        out["mask_coverage"] = (float(cv2.countNonZero(cv2.bitwise_and(band, m8)))
+                                / max(n_mask, 1))
     # points off the mask: no rod pixel within tol px (a disc of offsets around each point)
     off = ~_near_mask(mask, q, max(1.5, 0.25 * width))
     out["off_mask"] = off  # (N,) bool, popped by the pipeline (info["interpolated"])

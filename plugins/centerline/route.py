@@ -17,8 +17,12 @@ mask), so one set of limits serves a 4 px sim rod and a 13 px cable in a photogr
    detour exists, so pixel degrees are honest. Pixels of degree >= 3 are junctions;
    touching junction pixels form one junction *cluster*. The skeleton is cut into
    *branches* (pixel chains between clusters and free ends).
-3. **Spurs.** A branch from a free end to a cluster shorter than ``spur_w`` w is a thinning
-   artefact (a blunt end, a bump) and is removed; repeated while spurs remain.
+3. **Spurs and foreign branches.** A branch from a free end to a cluster shorter than
+   ``spur_w`` w is a thinning artefact (a blunt end, a bump) and is removed; repeated while
+   spurs remain. A branch (at least w long) whose median half width (distance transform
+   at its skeleton pixels) is more than ``max_width_ratio`` or less than
+   ``min_width_ratio`` x the median over the whole skeleton is not rod (a blob or a thin
+   line touching it) and is removed too (after step 4's merging).
 4. **Crossings.** Clusters joined by a branch shorter than ``merge_w`` w are one crossing
    (two strands crossing at a shallow angle overlap over a few widths: thinning gives two
    junctions and a shared stub). At a crossing, each incident branch is *trimmed* by
@@ -37,12 +41,15 @@ mask), so one set of limits serves a 4 px sim rod and a 13 px cable in a photogr
    costliest connector.
 6. **Gaps** (``bridge_gaps``). Chain ends are joined across a gap (the rod under an
    occluder, another cable on top) when they line up; with D the gap length, theta_a and
-   theta_b the angles between each end's outward tangent (fitted over ``tangent_w`` w) and
-   the gap chord:
+   theta_b the angles between each end's outward tangent (fitted over ``tangent_w`` w,
+   half a width from the tip) and the gap chord, less atan(w / D) (a lateral offset within
+   one rod width is no turn):
 
    - D <= ``max_gap_w`` w and D <= ``max_gap_frac`` x the visible length of the two chains,
    - theta_a, theta_b <= ``max_gap_turn_rad``,
-   - (theta_a + theta_b) / D <= ``max_gap_curvature_w`` / w (the bridge's mean curvature).
+   - theta_a + theta_b <= ``gap_turn_slack_rad`` + D ``max_gap_curvature_w`` / w (the
+     bridge's mean curvature at most ``max_gap_curvature_w`` / w, with a slack for the
+     error of the two end directions, each estimated over a few widths).
 
    Candidate bridges are taken greedily by cost (D / w + theta_a^2 + theta_b^2), each end
    once, never closing a cycle. Bridge points (cubic Hermite, the gap) are labelled
@@ -86,18 +93,22 @@ class RouteConfig:
     downsample_width_px: float = 4.5  # skeleton on the mask downsampled by floor(w / this)
     max_downsample: int = 4
     spur_w: float = 1.5
-    merge_w: float = 2.5
+    max_width_ratio: float = 1.8  # branches wider than this x the rod's median: clutter
+    min_width_ratio: float = 0.5  # and thinner than this (0: keep every width)
+    merge_w: float = 3.5
     overlap_w: float = 15.0  # a shared stub between two Y junctions up to this long
     overlap_turn_rad: float = 0.8  # Y: both branches within 46 deg of the stub's direction
     trim_w: float = 1.0
     tangent_w: float = 2.0
-    unpaired_cost: float = 2.5  # cost of leaving one port unpaired (theta^2 units)
+    unpaired_cost: float = 2.5  # cost of leaving one port unpaired (theta^2 units) ...
+    unpaired_len_w: float = 4.0  # ... scaled by min(1, length / this x w) for a free stub
     max_pair_cost: float = 6.0  # ~ two turns of 100 deg: never paired
     bridge_gaps: bool = True
-    max_gap_w: float = 20.0
-    max_gap_frac: float = 0.35
-    max_gap_turn_rad: float = 0.8  # 46 deg between each end's tangent and the gap chord
-    max_gap_curvature_w: float = 0.25  # mean curvature of a bridge <= 0.25 / w
+    max_gap_w: float = 30.0
+    max_gap_frac: float = 0.7
+    max_gap_turn_rad: float = 1.6  # 92 deg between each end's tangent and the gap chord
+    max_gap_curvature_w: float = 0.5  # mean curvature of a bridge <= 0.5 / w
+    gap_turn_slack_rad: float = 0.35  # + this much turning (end directions are estimates)
     marker_reach_w: float = 6.0
     min_piece_w: float = 2.0  # chains shorter than this x w are never the route
 
@@ -118,12 +129,15 @@ class RouteConfig:
 @dataclass
 class Route:
     """points: (K, 2) frame pixels (u, v) in order; labels: (K,) SKELETON / CROSSING /
-    INTERPOLATED; width: rod width w (px); info: diagnostics (see the module doc)."""
+    INTERPOLATED; width: rod width w (px); info: diagnostics (see the module doc);
+    skeleton: (M, 2) pixels of every skeleton branch kept as rod (what the route should
+    cover)."""
 
     points: np.ndarray
     labels: np.ndarray
     width: float
     info: dict[str, Any]
+    skeleton: np.ndarray | None = None  # (M, 2) the rod's skeleton (spurs, clutter out)
     pixels: np.ndarray | None = None  # the rod's mask pixels along the route (pipeline)
 
 
@@ -152,10 +166,10 @@ def _outline(mask: np.ndarray, min_loop_px: int) -> tuple[np.ndarray, float, int
     return mask, max(1.0, 2.0 * area / max(per, 1.0)), loops
 
 
-def skeleton_of(mask: np.ndarray, f: int) -> np.ndarray:
-    """(n, 2) float pixel coordinates (u, v) in ``mask``'s frame of the skeleton of the bool
-    ``mask`` computed on the mask downsampled by the integer factor ``f`` (pixel centres
-    mapped back: u = f u' + (f - 1) / 2), as a bool image of the small grid too."""
+def skeleton_of(mask: np.ndarray, f: int) -> tuple[np.ndarray, np.ndarray]:
+    """(skeleton, small): the skeleton (bool image) of the bool ``mask`` downsampled by the
+    integer factor ``f`` (a pixel (u', v') of the small grid is the frame pixel
+    (f u' + (f - 1) / 2, f v' + (f - 1) / 2) of ``mask``), and that downsampled mask."""
     from skimage.morphology import skeletonize
 
     if f > 1:
@@ -168,7 +182,7 @@ def skeleton_of(mask: np.ndarray, f: int) -> np.ndarray:
         small = cv2.resize(m8 * 255, (W // f, H // f), interpolation=cv2.INTER_AREA) >= 128
     else:
         small = mask
-    return skeletonize(small)
+    return skeletonize(small), small
 
 
 _DIRS = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
@@ -292,7 +306,9 @@ def hermite(p0: np.ndarray, t0: np.ndarray, p1: np.ndarray, t1: np.ndarray,
             step: float = 1.0) -> np.ndarray:
     """Interior points (m, 2) of the cubic Hermite curve from p0 (unit tangent t0) to p1
     (unit tangent t1), tangent magnitudes = the chord length, about ``step`` px apart
-    (end points excluded)."""
+    (end points excluded). (Magnitudes that fit a circular arc were tried: better on
+    strongly turning gaps, worse on the common short ones, where the end directions are
+    less sure.)"""
     D = float(np.linalg.norm(p1 - p0))
     m = int(max(0, math.ceil(D / max(step, 1e-6)) - 1))
     if m == 0:
@@ -313,15 +329,27 @@ def _angle(a: np.ndarray, b: np.ndarray) -> float:
     return math.acos(max(-1.0, min(1.0, c)))
 
 
-def _direction(P: np.ndarray, k: int) -> np.ndarray:
-    """Unit direction from P[min(k, K-1)] to P[0] (P ordered away from the end)."""
-    q = P[min(k, len(P) - 1)]
-    d = P[0] - q
-    n = float(np.linalg.norm(d))
-    if n < 1e-9 and len(P) >= 2:
-        d = P[0] - P[-1]
-        n = float(np.linalg.norm(d))
-    return d / n if n > 1e-9 else np.array([1.0, 0.0])
+def _direction(P: np.ndarray, k: int, skip: int = 0) -> np.ndarray:
+    """Unit outward direction at the start of the path P (ordered away from its end
+    point P[0]): the principal axis of P[skip : skip + k + 1] (a least-squares line, robust
+    to the skeleton's pixel steps), pointing towards P[0]."""
+    n = len(P)
+    if n < 2:
+        return np.array([1.0, 0.0])
+    a = min(skip, max(n - 2, 0))
+    Q = P[a:min(n, a + k + 1)]
+    chord = Q[0] - Q[-1] if len(Q) >= 2 else P[0] - P[-1]
+    if len(Q) >= 3:
+        X = Q - Q.mean(axis=0)
+        cxx, cxy, cyy = (X[:, 0] ** 2).sum(), (X[:, 0] * X[:, 1]).sum(), (X[:, 1] ** 2).sum()
+        ang = 0.5 * math.atan2(2.0 * cxy, cxx - cyy)
+        d = np.array([math.cos(ang), math.sin(ang)])
+        if d @ chord < 0:
+            d = -d
+    else:
+        d = chord
+    nrm = float(np.linalg.norm(d))
+    return d / nrm if nrm > 1e-9 else np.array([1.0, 0.0])
 
 
 def _matchings(k: int):
@@ -351,20 +379,23 @@ def _matchings_of(items: list[int]):
             yield [(a, j)] + sub
 
 
-def _pair_ports(cost: np.ndarray, single: float, max_cost: float) -> list[tuple[int, int]]:
-    """Pairs of least total cost (pairs above ``max_cost`` forbidden; a singleton costs
-    ``single``). Exhaustive for up to 10 ports, greedy beyond."""
+def _pair_ports(cost: np.ndarray, single: np.ndarray, max_cost: float
+                ) -> list[tuple[int, int]]:
+    """Pairs of least total cost: cost (k, k) of pairing two ports, single (k,) of leaving
+    one unpaired; pairs above ``max_cost`` are never made. Exhaustive for up to 8 ports,
+    greedy beyond."""
     k = len(cost)
     if k <= 1:
         return []
+    single = np.asarray(single, dtype=float)
     if k <= 8:
-        best, best_c = [], single * k
+        best, best_c = [], float(single.sum())
         for m in _matchings_of(list(range(k))):
             c = 0.0
             ok = True
             for t in m:
                 if len(t) == 1:
-                    c += single
+                    c += single[t[0]]
                 else:
                     cij = cost[t[0], t[1]]
                     if cij > max_cost:
@@ -381,7 +412,8 @@ def _pair_ports(cost: np.ndarray, single: float, max_cost: float) -> list[tuple[
     order = np.dstack(np.unravel_index(np.argsort(cost, axis=None), cost.shape))[0]
     for i, j in order:
         i, j = int(i), int(j)
-        if i >= j or i in used or j in used or cost[i, j] > min(max_cost, 2 * single):
+        if (i >= j or i in used or j in used
+                or cost[i, j] > min(max_cost, single[i] + single[j])):
             continue
         out.append((i, j))
         used.update((i, j))
@@ -407,9 +439,9 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
     w = float(width) if width else w_est
     info["loops_found"] = loops
     f = int(min(cfg.max_downsample, max(1, math.floor(w / cfg.downsample_width_px))))
-    sk = skeleton_of(crop, f)
+    sk, small = skeleton_of(crop, f)
     if not sk.any():
-        sk = skeleton_of(crop, 1)
+        sk, small = skeleton_of(crop, 1)
         f = 1
     info["rod_width_px"] = w
     info["skeleton_scale"] = f
@@ -420,6 +452,17 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
     info["skeleton_px"] = int(len(P))
     for b in branches:
         b.length = _path_length(P[b.px])
+    # half width at each skeleton pixel (distance to the background, small grid)
+    dt = cv2.distanceTransform(small.view(np.uint8) if small.flags.c_contiguous
+                               else small.astype(np.uint8), cv2.DIST_L2, 3)
+    half = dt[pix_vu[:, 0], pix_vu[:, 1]]
+    if not width and len(half) >= 10:
+        # the rod's width from the skeleton's distance map (a pixel's distance to the
+        # background is (W + 1) / 2 at the middle of a W px rod): blobs touching the rod
+        # inflate 2 area / perimeter, not this median
+        w_dt = f * (2.0 * float(np.median(half)) - 1.0)
+        w = max(1.0, min(w, w_dt)) if w_dt > 0 else w
+    info["rod_width_px"] = w
 
     # --- spurs: free end -> cluster, short
     def cluster_degree() -> dict[int, int]:
@@ -432,24 +475,37 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
         return d
 
     spur_len = cfg.spur_w * w
-    n_spurs = 0
-    for _ in range(4):
-        deg = cluster_degree()
-        removed = False
-        for b in branches:
-            if not b.alive or b.length >= spur_len:
-                continue
-            ends = (b.a, b.b)
-            free = [v for v in ends if v < 0]
-            at = [v for v in ends if v >= 0]
-            if len(free) == 1 and len(at) == 1 and deg.get(at[0], 0) >= 3:
-                b.alive = False
-                deg[at[0]] -= 1
-                n_spurs += 1
-                removed = True
-        if not removed:
-            break
-    info["spurs_removed"] = n_spurs
+    mk_arr = None if markers is None or len(markers) != 2 else np.asarray(markers, float)
+
+    def at_marker(v: int) -> bool:
+        """The free end v (-1 - pixel) lies next to a marker: the rod's end, not a spur."""
+        if mk_arr is None or v >= 0 or -1 - v >= len(P):
+            return False
+        d = np.linalg.norm(mk_arr - P[-1 - v], axis=1)
+        return bool(d.min() <= cfg.marker_reach_w * w)
+
+    def prune_spurs() -> int:
+        n = 0
+        for _ in range(4):
+            deg = cluster_degree()
+            removed = False
+            for b in sorted(branches, key=lambda x: x.length):
+                if not b.alive or b.length >= spur_len:
+                    continue
+                ends = (b.a, b.b)
+                free = [v for v in ends if v < 0]
+                at = [v for v in ends if v >= 0]
+                if (len(free) == 1 and len(at) == 1 and deg.get(at[0], 0) >= 3
+                        and not at_marker(free[0])):
+                    b.alive = False
+                    deg[at[0]] -= 1
+                    n += 1
+                    removed = True
+            if not removed:
+                break
+        return n
+
+    n_spurs = prune_spurs()
 
     # --- merge clusters joined by short branches (one crossing), drop tiny self-loops
     parent = list(range(len(clusters)))
@@ -509,6 +565,24 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
             b.a = find(b.a)
         if b.b >= 0:
             b.b = find(b.b)
+    # --- foreign branches: much wider or thinner than the rod (a blob or a thin line
+    # touching it: clutter), not part of the rod
+    lo_r, hi_r = cfg.min_width_ratio, cfg.max_width_ratio
+    if len(half) and (lo_r > 0 or hi_r > 0):
+        ref = float(np.median(half))
+        cand = [b for b in branches if b.alive and b.length >= w and len(b.px) > 2]
+        foreign = []
+        for b in cand:
+            r = float(np.median(half[b.px[1:-1]])) / max(ref, 1e-9)
+            if (hi_r > 0 and r > hi_r) or (lo_r > 0 and r < lo_r):
+                foreign.append(b)
+        if len(foreign) < len(cand):
+            for b in foreign:
+                b.alive = False
+        info["foreign_removed"] = len(foreign) if len(foreign) < len(cand) else 0
+
+    n_spurs += prune_spurs()  # merged crossings: spurs of the parts count together
+    info["spurs_removed"] = n_spurs
     junction_px: dict[int, list[int]] = {}
     for cid, members in enumerate(clusters):
         junction_px.setdefault(find(cid), []).extend(members)
@@ -584,7 +658,14 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
                 else:
                     ta, tb = _angle(da, chord), _angle(chord, -db)
                 C[a, b] = C[b, a] = ta * ta + tb * tb
-        pairs = _pair_ports(C, cfg.unpaired_cost, cfg.max_pair_cost)
+        # leaving a port unpaired loses the rod beyond it: a short free stub (a spur left
+        # by thinning, clutter touching the rod) costs less than a long branch
+        single = np.empty(k)
+        for a, (i, e) in enumerate(plist):
+            far_end = alive[i].b if e == 0 else alive[i].a
+            value = alive[i].length if far_end < 0 else np.inf
+            single[a] = cfg.unpaired_cost * min(1.0, value / (cfg.unpaired_len_w * w))
+        pairs = _pair_ports(C, single, cfg.max_pair_cost)
         if len(pairs) >= 2:
             n_crossings += 1
         for a, b in pairs:
@@ -667,15 +748,16 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
         return _path_length(Pc)
 
     lengths = [length_of(p[0]) for p in polys]
-    n_bridged, gap_px = 0, []
+    n_bridged, gap_px, gap_turn = 0, [], []
     if cfg.bridge_gaps and len(polys) > 1:
         kk = max(2, int(round(tan / f)))
+        tip = int(round(0.5 * w / f))  # a skeleton's tip hooks over about half a width
         ends = []  # (chain, end 0/1, point, outward dir)
         for ci, (Pc, _) in enumerate(polys):
             if lengths[ci] < cfg.min_piece_w * w:
                 continue
-            ends.append((ci, 0, Pc[0], _direction(Pc, kk)))
-            ends.append((ci, 1, Pc[-1], _direction(Pc[::-1], kk)))
+            ends.append((ci, 0, Pc[0], _direction(Pc, kk, tip)))
+            ends.append((ci, 1, Pc[-1], _direction(Pc[::-1], kk, tip)))
         cands = []
         for x in range(len(ends)):
             for y in range(x + 1, len(ends)):
@@ -688,15 +770,20 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
                 if D < 1e-6:
                     ta = tb = 0.0
                 else:
-                    ta, tb = _angle(da, g), _angle(db, -g)
+                    # a lateral offset within one rod width is no turn (over a short gap
+                    # it would look like one)
+                    lat = math.atan(w / D)
+                    ta = max(0.0, _angle(da, g) - lat)
+                    tb = max(0.0, _angle(db, -g) - lat)
                 vis = lengths[ca] + lengths[cb]
                 if D > cfg.max_gap_w * w or D > cfg.max_gap_frac * vis:
                     continue
                 if ta > cfg.max_gap_turn_rad or tb > cfg.max_gap_turn_rad:
                     continue
-                if D > 1e-6 and (ta + tb) / D > cfg.max_gap_curvature_w / w:
+                if ta + tb > cfg.gap_turn_slack_rad + D * cfg.max_gap_curvature_w / w:
                     continue
-                cands.append((D / w + ta * ta + tb * tb, x, y, D))
+                cands.append((D / w + ta * ta + tb * tb, x, y, D, max(ta, tb)))
+
         cands.sort()
         uf = list(range(len(polys)))
 
@@ -707,7 +794,7 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
             return x
 
         link: dict[tuple[int, int], tuple[int, int, float]] = {}
-        for _, x, y, D in cands:
+        for _, x, y, D, turn in cands:
             ca, ea = ends[x][0], ends[x][1]
             cb, eb = ends[y][0], ends[y][1]
             if (ca, ea) in link or (cb, eb) in link or root(ca) == root(cb):
@@ -715,6 +802,7 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
             uf[root(ca)] = root(cb)
             link[(ca, ea)] = (cb, eb, D)
             link[(cb, eb)] = (ca, ea, D)
+            gap_turn.append(turn)
         # assemble the linked groups into single polylines
         if link:
             new_polys, new_len, seen = [], [], set()
@@ -740,8 +828,8 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
                     if e == 1:
                         Pc, Lc = Pc[::-1], Lc[::-1]
                     if parts:
-                        d_end = _direction(parts[-1][::-1], kk)  # travel direction
-                        d_next = _direction(Pc, kk)  # outward at the next chain's entry
+                        d_end = _direction(parts[-1][::-1], kk, tip)  # travel direction
+                        d_next = _direction(Pc, kk, tip)  # outward at the next entry
                         H = hermite(parts[-1][-1], d_end, Pc[0], -d_next)
                         parts.append(H)
                         labs.append(np.full(len(H), INTERPOLATED))
@@ -761,6 +849,7 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
             polys, lengths = new_polys, new_len
     info["gaps_bridged"] = n_bridged
     info["gap_px"] = gap_px
+    info["gap_turn_rad"] = gap_turn  # per bridge, the larger of the two end turns
 
     # --- choose the route
     if not polys:
@@ -783,4 +872,5 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
     info["route_chains"] = len(polys)
     info["route_dropped_px"] = float(sum(lengths) - lengths[choice])
     info["interpolated_px"] = float(np.count_nonzero(Lc == INTERPOLATED)) * 1.0
-    return Route(Pc, Lc, w, info)
+    skel = np.vstack(Pb) if Pb else np.zeros((0, 2))
+    return Route(Pc, Lc, w, info, skeleton=skel)
