@@ -170,10 +170,15 @@ def find_markers(image: np.ndarray, cfg: MaskConfig) -> np.ndarray:
 
 
 def select_components(mask: np.ndarray, cfg: MaskConfig, markers: np.ndarray | None = None,
-                      offset: tuple[int, int] = (0, 0)) -> tuple[np.ndarray, dict]:
+                      offset: tuple[int, int] = (0, 0), extra_frac: float | None = None
+                      ) -> tuple[np.ndarray, dict]:
     """Keep the rod's connected components of the binary uint8/bool ``mask`` (rules in the
     module docstring). ``markers`` are frame coordinates; ``offset`` is the mask's top-left
-    corner in the frame. Returns (bool mask, info)."""
+    corner in the frame. ``extra_frac`` (``components: auto``; the extractors that use the
+    route, which joins pieces only where they line up): also keep every other component of
+    at least this fraction of the largest kept one -- with markers, only those as thick as
+    the rod (within ``min_width_frac``) -- instead of ``min_component_frac`` and only
+    without markers. Returns (bool mask, info)."""
     import cv2
 
     m8 = mask.astype(np.uint8, copy=False)
@@ -201,24 +206,42 @@ def select_components(mask: np.ndarray, cfg: MaskConfig, markers: np.ndarray | N
                 near = (uu - mu) ** 2 + (vv - mv) ** 2 <= cfg.marker_reach_px**2
                 found.update(int(x) for x in np.unique(win[near & (win > 0)]))
             keep = np.array(sorted(found), dtype=int)
+        dt = None
         if len(keep) > 1 and cfg.min_width_frac > 0:
             # a thin line that happens to pass a marker is not the rod: keep components at
             # least min_width_frac as thick as the thickest one (max of the distance map)
             dt = cv2.distanceTransform(m8, cv2.DIST_L2, 3)
-            half = np.array([float(dt[labels == k].max()) for k in keep])
+            half = _component_max(dt, labels, keep)
             keep = keep[half >= cfg.min_width_frac * half.max()]
         near_markers = len(keep) > 0
         if not near_markers:
             keep = np.array([int(np.argmax(areas))])
-        if cfg.components == "auto" and not near_markers:
+        if cfg.components == "auto" and (not near_markers or extra_frac is not None):
+            frac = cfg.min_component_frac if extra_frac is None else extra_frac
             big = areas[keep].max()
-            extra = np.flatnonzero(areas >= max(cfg.min_component_frac * big,
-                                                cfg.min_component_px))
+            extra = np.setdiff1d(np.flatnonzero(areas >= max(frac * big,
+                                                             cfg.min_component_px)), keep)
+            if near_markers and len(extra) and cfg.min_width_frac > 0:
+                # pieces of the rod away from the markers (cut by an occluder) are as
+                # thick as the rod; blobs and lines of clutter mostly are not
+                if dt is None:
+                    dt = cv2.distanceTransform(m8, cv2.DIST_L2, 3)
+                ref = float(_component_max(dt, labels, keep).max())
+                h = _component_max(dt, labels, extra)
+                extra = extra[(h >= cfg.min_width_frac * ref)
+                              & (h * cfg.min_width_frac <= ref)]
             keep = np.union1d(keep, extra)
     lut = np.zeros(n, bool)
     lut[keep] = True
     info["n_components_kept"] = int(len(keep))
     return lut[labels], info
+
+
+def _component_max(dt: np.ndarray, labels: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """Maximum of ``dt`` over each labelled component in ``index``."""
+    from scipy import ndimage
+
+    return np.atleast_1d(np.asarray(ndimage.maximum(dt, labels, index), dtype=float))
 
 
 def _rod_pixels(bgr: np.ndarray, cfg: MaskConfig,
@@ -283,8 +306,9 @@ def _roi(markers: np.ndarray, shape: tuple[int, int], cfg: MaskConfig) -> tuple[
     return max(lo[0], 0), max(lo[1], 0), min(hi[0] + 1, W), min(hi[1] + 1, H)
 
 
-def prepare(image: Any, cfg: MaskConfig) -> Prepared:
-    """The rod's pixels of a mask or BGR frame (steps in the module docstring)."""
+def prepare(image: Any, cfg: MaskConfig, extra_frac: float | None = None) -> Prepared:
+    """The rod's pixels of a mask or BGR frame (steps in the module docstring);
+    ``extra_frac``: see ``select_components``."""
     a, is_mask = _as_input(image)
     info: dict[str, Any] = {"input": "mask" if is_mask else "bgr"}
     if is_mask:
@@ -298,7 +322,7 @@ def prepare(image: Any, cfg: MaskConfig) -> Prepared:
             H, W = m.shape
             u0, v0 = max(u0 - 1, 0), max(v0 - 1, 0)
             m = m[v0:min(v0 + bh + 2, H), u0:min(u0 + bw + 2, W)]
-        keep, cinfo = select_components(m, cfg, None)
+        keep, cinfo = select_components(m, cfg, None, extra_frac=extra_frac)
         info.update(cinfo)
         keep = np.ascontiguousarray(keep)
         return Prepared(keep, (u0, v0), _pixels(keep, (u0, v0)), None, info)
@@ -315,7 +339,7 @@ def prepare(image: Any, cfg: MaskConfig) -> Prepared:
         # a regrown ROI keeps the first ROI's (Otsu) threshold: the whole frame's histogram
         # is less reliable (uneven lighting, clutter)
         m, thr = _rod_pixels(a[v0:v1, u0:u1], cfg, None if attempt == 0 else thr)
-        keep, cinfo = select_components(m, cfg, markers, (u0, v0))
+        keep, cinfo = select_components(m, cfg, markers, (u0, v0), extra_frac)
         if attempt == 0 and box != (0, 0, W, H) and _touches_inner_edge(keep, box, (H, W)):
             box = (0, 0, W, H)
             info["roi_grown"] = True

@@ -218,7 +218,8 @@ class BaseExtractor(Plugin):
     def _extract(self, image: Any, reference_px: Any = None) -> tuple[np.ndarray, dict]:
         cfg = self.cfg
         t0 = time.perf_counter()
-        prep = prepare(image, cfg.mask)
+        prep = prepare(image, cfg.mask,
+                       cfg.route.min_component_frac if self.uses_route else None)
         info: dict[str, Any] = dict(prep.info)
         self.last_info_ = info
         n_px = len(prep.pixels)

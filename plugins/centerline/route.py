@@ -42,7 +42,8 @@ mask), so one set of limits serves a 4 px sim rod and a 13 px cable in a photogr
 6. **Gaps** (``bridge_gaps``). Chain ends are joined across a gap (the rod under an
    occluder, another cable on top) when they line up; with D the gap length, theta_a and
    theta_b the angles between each end's outward tangent (fitted over ``tangent_w`` w,
-   half a width from the tip) and the gap chord, less atan(w / D) (a lateral offset within
+   ``trim_w`` w from the tip: the skeleton's tip hooks along the edge that cut the rod)
+   and the gap chord, less atan(w / D) (a lateral offset within
    one rod width is no turn):
 
    - D <= ``max_gap_w`` w and D <= ``max_gap_frac`` x the visible length of the two chains,
@@ -51,10 +52,15 @@ mask), so one set of limits serves a 4 px sim rod and a 13 px cable in a photogr
      bridge's mean curvature at most ``max_gap_curvature_w`` / w, with a slack for the
      error of the two end directions, each estimated over a few widths).
 
-   Candidate bridges are taken greedily by cost (D / w + theta_a^2 + theta_b^2), each end
-   once, never closing a cycle. Bridge points (cubic Hermite, the gap) are labelled
-   ``INTERPOLATED``; ``info["gaps_bridged"]`` counts them and ``info["gap_px"]`` lists their
-   lengths.
+   A bridge costs theta_a^2 + theta_b^2 + ``gap_length_cost`` D / w (bending first: where a
+   gap hides a crossing, the nearest end is often the other strand's). Chain ends linked by
+   candidate bridges form groups; in a group of up to 8 ends the matching of least total
+   cost wins (an end left unbridged costs ``gap_unpaired_cost``), larger groups are matched
+   greedily; bridges are then made cheapest first, each end once, never closing a cycle.
+   A closed chain among other pieces (a loop whose crossing is hidden) is first opened
+   where another chain's end comes nearest. Bridge points (cubic Hermite, the gap) are
+   labelled ``INTERPOLATED``; ``info["gaps_bridged"]`` counts them, ``info["gap_px"]``
+   lists their lengths and ``info["gap_turn_rad"]`` the larger end turn of each.
 7. **The route.** With two markers: the chain whose ends lie nearest the two markers
    (within ``marker_reach_w`` w + the marker offset); otherwise the longest chain. Chains
    left over are reported (``info["route_dropped_px"]``, their skeleton length).
@@ -102,15 +108,18 @@ class RouteConfig:
     tangent_w: float = 2.0
     unpaired_cost: float = 2.5  # cost of leaving one port unpaired (theta^2 units) ...
     unpaired_len_w: float = 4.0  # ... scaled by min(1, length / this x w) for a free stub
-    max_pair_cost: float = 6.0  # ~ two turns of 100 deg: never paired
+    max_pair_cost: float = 2.0  # two turns of 57 deg (or one of 81): never paired
     bridge_gaps: bool = True
     max_gap_w: float = 30.0
     max_gap_frac: float = 0.7
     max_gap_turn_rad: float = 1.6  # 92 deg between each end's tangent and the gap chord
+    gap_length_cost: float = 0.05  # bridge cost: theta_a^2 + theta_b^2 + this x D / w
+    gap_unpaired_cost: float = 1.5  # an end left unbridged (in the matching of a group)
     max_gap_curvature_w: float = 0.5  # mean curvature of a bridge <= 0.5 / w
     gap_turn_slack_rad: float = 0.35  # + this much turning (end directions are estimates)
     marker_reach_w: float = 6.0
     min_piece_w: float = 2.0  # chains shorter than this x w are never the route
+    min_component_frac: float = 0.01  # mask pieces kept for the route (mask.py, extra_frac)
 
     def validate(self) -> None:
         for k in ("downsample_width_px", "spur_w", "merge_w", "tangent_w", "max_gap_w",
@@ -420,6 +429,44 @@ def _pair_ports(cost: np.ndarray, single: np.ndarray, max_cost: float
     return out
 
 
+def _match_gaps(cands: list[tuple], n_ends: int, single: float) -> list[tuple]:
+    """The bridges to make, cheapest first: candidate bridges (cost, end x, end y, ...) are
+    grouped by the chain ends they connect; in each group of up to 8 ends the matching of
+    least total cost (an end left unbridged costs ``single``) wins -- where a gap hides a
+    crossing, four ends meet and the cheapest single bridge can force a bad second one --
+    larger groups are matched greedily."""
+    parent = list(range(n_ends))
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for c in cands:
+        parent[find(c[1])] = find(c[2])
+    groups: dict[int, list[tuple]] = {}
+    for c in cands:
+        groups.setdefault(find(c[1]), []).append(c)
+    out = []
+    for g in groups.values():
+        ids = sorted({c[1] for c in g} | {c[2] for c in g})
+        if len(ids) > 8:
+            out.extend(sorted(g))
+            continue
+        pos = {e: i for i, e in enumerate(ids)}
+        C = np.full((len(ids), len(ids)), np.inf)
+        best: dict[tuple[int, int], tuple] = {}
+        for c in g:
+            i, j = pos[c[1]], pos[c[2]]
+            if c[0] < C[i, j]:
+                C[i, j] = C[j, i] = c[0]
+                best[(min(i, j), max(i, j))] = c
+        pairs = _pair_ports(C, np.full(len(ids), single), np.inf)
+        out.extend(best[(min(i, j), max(i, j))] for i, j in pairs)
+    return sorted(out)
+
+
 # ---------------------------------------------------------------------------- route
 def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 50,
           markers: np.ndarray | None = None, width: float | None = None) -> Route:
@@ -711,18 +758,23 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
             i, e = nxt
         return parts, labs, costs
 
+    n_px = len(P)
     for i in range(len(alive)):  # chains from free ends first
         if used[i]:
             continue
         for e in (0, 1):
             if partner.get((i, e)) is None:
-                chains.append(walk(i, e))
+                parts, labs, _ = walk(i, e)
+                ring = alive[i].a == alive[i].b and alive[i].a < -1 - n_px  # no node at all
+                chains.append((parts, labs, ring))
                 break
+    n_closed = 0
     for i in range(len(alive)):  # what is left are closed chains
         if not used[i]:
             parts, labs, costs = walk(i, 0)
             closed = bool(costs and costs[-1] == -1.0)
             if closed:
+                n_closed += 1
                 # open at the costliest connector: rotate the parts to start after it
                 costs = costs[:-1]
                 cidx = list(range(1, len(parts), 2))  # connectors sit between branches
@@ -730,18 +782,36 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
                     worst = cidx[int(np.argmax(costs))]
                     parts = parts[worst + 1:] + parts[:worst]
                     labs = labs[worst + 1:] + labs[:worst]
-            chains.append((parts, labs, costs))
-    info["closed_chains"] = sum(1 for c in chains if c[2] and c[2][-1] == -1.0)
+            chains.append((parts, labs, closed))
+    info["closed_chains"] = n_closed
 
     polys = []
-    for parts, labs, _ in chains:
+    rings = []
+    for parts, labs, closed in chains:
         parts = [p for p in parts if len(p)]
         lb = [x for x in labs if len(x)]
         if not parts:
             continue
         Pc = np.vstack(parts)
         Lc = np.concatenate(lb)
+        rings.append(closed)
         polys.append([Pc, Lc])
+    # a closed chain among other pieces (a loop whose crossing is hidden: the ends of the
+    # rest of the rod point at it) opens where another chain's end comes nearest
+    open_ends = [p[0][k] for p, r in zip(polys, rings, strict=True) if not r for k in (0, -1)]
+    if open_ends and any(rings):
+        E = np.asarray(open_ends)
+        for ci, r in enumerate(rings):
+            Pc, Lc = polys[ci]
+            if not r or len(Pc) < 4:
+                continue
+            d = np.sqrt(((Pc[:, None, :] - E[None, :, :]) ** 2).sum(-1)).min(axis=1)
+            k = int(np.argmin(d))
+            if d[k] <= cfg.max_gap_w * w:
+                if np.linalg.norm(Pc[0] - Pc[-1]) < 2.0 * f:
+                    Pc, Lc = Pc[:-1], Lc[:-1]  # the closing pixel repeats the first
+                polys[ci] = [np.roll(Pc, -k, axis=0), np.roll(Lc, -k)]
+                info["rings_opened"] = info.get("rings_opened", 0) + 1
 
     # --- gaps
     def length_of(Pc: np.ndarray) -> float:
@@ -751,7 +821,8 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
     n_bridged, gap_px, gap_turn = 0, [], []
     if cfg.bridge_gaps and len(polys) > 1:
         kk = max(2, int(round(tan / f)))
-        tip = int(round(0.5 * w / f))  # a skeleton's tip hooks over about half a width
+        # a skeleton's tip hooks along the edge that cut the rod, over up to a width
+        tip = int(round(cfg.trim_w * w / f))
         ends = []  # (chain, end 0/1, point, outward dir)
         for ci, (Pc, _) in enumerate(polys):
             if lengths[ci] < cfg.min_piece_w * w:
@@ -782,9 +853,10 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
                     continue
                 if ta + tb > cfg.gap_turn_slack_rad + D * cfg.max_gap_curvature_w / w:
                     continue
-                cands.append((D / w + ta * ta + tb * tb, x, y, D, max(ta, tb)))
+                cands.append((ta * ta + tb * tb + cfg.gap_length_cost * D / w, x, y, D,
+                              max(ta, tb)))
 
-        cands.sort()
+        cands = _match_gaps(cands, len(ends), cfg.gap_unpaired_cost)
         uf = list(range(len(polys)))
 
         def root(x: int) -> int:
