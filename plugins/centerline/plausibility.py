@@ -59,11 +59,11 @@ class PlausibilityConfig:
     min_mask_coverage: float = 0.5
     max_off_mask_frac: float = 0.4
     max_off_mask_run: float = 0.4
-    max_end_marker_rel: float = 0.1
+    max_end_marker_rel: float = 0.07
     expected_length_px: float = 0.0  # 0: learned in the loop from the first good frames
     learn_frames: int = 3
-    min_length_ratio: float = 0.85
-    max_length_ratio: float = 1.15
+    min_length_ratio: float = 0.9
+    max_length_ratio: float = 1.1
     max_jump_rel: float = 0.15
 
     def validate(self) -> None:

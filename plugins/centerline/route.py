@@ -55,10 +55,13 @@ mask), so one set of limits serves a 4 px sim rod and a 13 px cable in a photogr
    A bridge costs theta_a^2 + theta_b^2 + ``gap_length_cost`` D / w (bending first: where a
    gap hides a crossing, the nearest end is often the other strand's). Chain ends linked by
    candidate bridges form groups; in a group of up to 8 ends the matching of least total
-   cost wins (an end left unbridged costs ``gap_unpaired_cost``), larger groups are matched
-   greedily; bridges are then made cheapest first, each end once, never closing a cycle.
+   cost wins (an end left unbridged costs ``gap_unpaired_cost``; ends it leaves unbridged
+   are then bridged where a candidate between two of them remains), larger groups are
+   matched greedily; bridges are then made cheapest first, each end once, never closing a cycle.
    A closed chain among other pieces (a loop whose crossing is hidden) is first opened
-   where another chain's end comes nearest. Bridge points (cubic Hermite, the gap) are
+   where another chain's end comes nearest. With markers, an end within ``marker_reach_w``
+   w of a marker that lies ahead of it (within 45 deg of its outward tangent) is the rod's
+   end at its gripper and is never bridged. Bridge points (cubic Hermite, the gap) are
    labelled ``INTERPOLATED``; ``info["gaps_bridged"]`` counts them, ``info["gap_px"]``
    lists their lengths and ``info["gap_turn_rad"]`` the larger end turn of each.
 7. **The route.** With two markers: the chain whose ends lie nearest the two markers
@@ -429,11 +432,24 @@ def _pair_ports(cost: np.ndarray, single: np.ndarray, max_cost: float
     return out
 
 
+def _points_at(q: np.ndarray, d: np.ndarray, markers: np.ndarray, reach: float,
+               max_angle: float = math.pi / 4) -> bool:
+    """The end q (outward unit direction d) lies within ``reach`` of a marker that is
+    ahead of it (within ``max_angle`` of d)."""
+    for m in markers:
+        v = m - q
+        n = float(np.linalg.norm(v))
+        if n <= reach and (n < 1e-9 or float(v @ d) / n >= math.cos(max_angle)):
+            return True
+    return False
+
+
 def _match_gaps(cands: list[tuple], n_ends: int, single: float) -> list[tuple]:
     """The bridges to make, cheapest first: candidate bridges (cost, end x, end y, ...) are
     grouped by the chain ends they connect; in each group of up to 8 ends the matching of
     least total cost (an end left unbridged costs ``single``) wins -- where a gap hides a
     crossing, four ends meet and the cheapest single bridge can force a bad second one --
+    then ends it left unbridged are bridged where a candidate between two of them remains;
     larger groups are matched greedily."""
     parent = list(range(n_ends))
 
@@ -463,7 +479,13 @@ def _match_gaps(cands: list[tuple], n_ends: int, single: float) -> list[tuple]:
                 C[i, j] = C[j, i] = c[0]
                 best[(min(i, j), max(i, j))] = c
         pairs = _pair_ports(C, np.full(len(ids), single), np.inf)
-        out.extend(best[(min(i, j), max(i, j))] for i, j in pairs)
+        chosen = [best[(min(i, j), max(i, j))] for i, j in pairs]
+        used = {c[1] for c in chosen} | {c[2] for c in chosen}
+        for c in sorted(g):  # what the matching left unbridged, where still possible
+            if c[1] not in used and c[2] not in used:
+                chosen.append(c)
+                used.update((c[1], c[2]))
+        out.extend(chosen)
     return sorted(out)
 
 
@@ -523,6 +545,7 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
 
     spur_len = cfg.spur_w * w
     mk_arr = None if markers is None or len(markers) != 2 else np.asarray(markers, float)
+    reach_mk = cfg.marker_reach_w * w
 
     def at_marker(v: int) -> bool:
         """The free end v (-1 - pixel) lies next to a marker: the rod's end, not a spur."""
@@ -827,8 +850,12 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
         for ci, (Pc, _) in enumerate(polys):
             if lengths[ci] < cfg.min_piece_w * w:
                 continue
-            ends.append((ci, 0, Pc[0], _direction(Pc, kk, tip)))
-            ends.append((ci, 1, Pc[-1], _direction(Pc[::-1], kk, tip)))
+            for e, q, d in ((0, Pc[0], _direction(Pc, kk, tip)),
+                            (1, Pc[-1], _direction(Pc[::-1], kk, tip))):
+                # an end next to a marker and pointing at it is the rod's end at its
+                # gripper: nothing lies beyond it
+                if mk_arr is None or not _points_at(q, d, mk_arr, reach_mk):
+                    ends.append((ci, e, q, d))
         cands = []
         for x in range(len(ends)):
             for y in range(x + 1, len(ends)):
@@ -945,4 +972,19 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
     info["route_dropped_px"] = float(sum(lengths) - lengths[choice])
     info["interpolated_px"] = float(np.count_nonzero(Lc == INTERPOLATED)) * 1.0
     skel = np.vstack(Pb) if Pb else np.zeros((0, 2))
+    if mk_arr is not None and len(skel):
+        # with markers, pieces the route does not touch are not counted as rod (clutter
+        # the mask step kept); without markers (a mask of the cable) every piece is rod
+        n_lab, lab = cv2.connectedComponents(small.view(np.uint8) if small.flags.c_contiguous
+                                             else small.astype(np.uint8), connectivity=8)
+        if n_lab > 2:
+            def labels_at(Q: np.ndarray) -> np.ndarray:
+                g = np.round((Q - off) / f).astype(int)
+                g[:, 0] = np.clip(g[:, 0], 0, lab.shape[1] - 1)
+                g[:, 1] = np.clip(g[:, 1], 0, lab.shape[0] - 1)
+                return lab[g[:, 1], g[:, 0]]
+
+            on = labels_at(Pc[Lc != INTERPOLATED]) if np.any(Lc != INTERPOLATED) else []
+            touched = np.setdiff1d(np.unique(on), [0])
+            skel = skel[np.isin(labels_at(skel), touched)]
     return Route(Pc, Lc, w, info, skeleton=skel)
