@@ -173,8 +173,14 @@ def centerline_of(
     ``obs.info["reference_px"]`` when the backend provides it (where gripper 0's marker
     is); and when ``previous`` (the last centerline) is given, a result that matches the
     previous one better reversed is reversed: the two ends cannot swap between frames.
+    An extractor with ``observe(image, info, previous)`` (every built-in one) does this
+    itself and also checks that the centerline is plausible (length, coverage, continuity,
+    jump, ends at the markers): an implausible frame raises ObservationError, a bad frame.
     """
-    if extractor is not None and obs.image is not None:
+    observe = getattr(extractor, "observe", None)
+    if callable(observe) and obs.image is not None:
+        c = np.asarray(observe(obs.image, obs.info or {}, previous), dtype=float)
+    elif extractor is not None and obs.image is not None:
         ref = obs.info.get("reference_px") if obs.info else None
         if ref is not None:
             try:

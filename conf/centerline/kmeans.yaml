@@ -1,4 +1,8 @@
 # k-means clustering of the rod's pixels ("CL" in the paper). rodexp/plugins/centerline/kmeans.py
+defaults:
+  - route@route: default          # conf/centerline/route/default.yaml
+  - plausibility@plausibility: default  # conf/centerline/plausibility/default.yaml
+  - _self_
 name: kmeans
 n_points: 50               # N, the paper experiment's value
 min_mask_pixels: 20        # fewer rod pixels: ObservationError
@@ -8,11 +12,13 @@ regularize: true           # drop back-and-forth steps of the ordered chain, lig
 min_loop_px: 50            # mask holes smaller than this are noise (filled / not counted as loops)
 extend_ends: true          # move end points out to the rod tips
 max_pixels: 800            # stride subsample of the mask's pixels
-n_clusters: 0              # 0 = n_points
-init: spread               # spread (along the pixels' MST chain) | k-means++
+n_clusters: 0              # 0 = max(n_points, route length / cluster_spacing_px)
+cluster_spacing_px: 20.0   # init route and n_clusters 0 only
+init: route                # route (centres start on the rod's route, keep its order) | spread (MST chain) | k-means++
 max_iter: 10               # Lloyd iterations (the spread init is close already)
 tol: 0.001
 backend: numpy             # numpy (vectorised Lloyd, same algorithm) | sklearn (sklearn.cluster.KMeans)
+search_window: 3           # route init: a pixel's centre searched within +-3 of its last one
 minibatch: false           # sklearn only: MiniBatchKMeans instead of KMeans
 seed: 0
 mask:                      # segmentation (rodexp/plugins/centerline/mask.py); a mask input skips it

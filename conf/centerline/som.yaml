@@ -1,4 +1,8 @@
-# 1-D self-organising map on the rod's pixels (the paper's method). rodexp/plugins/centerline/som.py
+# 1-D self-organising map on the rod's pixels (the paper's method), started on the rod's route. rodexp/plugins/centerline/som.py
+defaults:
+  - route@route: default          # conf/centerline/route/default.yaml
+  - plausibility@plausibility: default  # conf/centerline/plausibility/default.yaml
+  - _self_
 name: som
 n_points: 50               # N, the paper experiment's value
 min_mask_pixels: 20        # fewer rod pixels: ObservationError
@@ -13,10 +17,11 @@ node_spacing_px: 20.0      # n_nodes = 0 only (0 = always n_points nodes)
 iterations: 5              # batch-SOM iterations from a cold start (the MST start is close)
 sigma_start: 1.5           # neighbourhood width schedule (chain index units), geometric decay
 sigma_end: 0.5
-init: auto                 # auto (mst; skeleton walk if the mask has loops) | mst (pixels along their MST) | line
+init: route                # route (nodes start on the rod's route, in its order) | auto (mst; the route if the mask has loops) | mst | line
 tracking: false            # warm start from the previous frame's map
 tracking_iterations: 3
 backend: numpy             # numpy (vectorised batch SOM) | minisom (the paper's toolbox; slow)
+search_window: 3           # route start: a pixel's node searched within +-3 of its last one
 minisom_iterations: 3000
 learning_rate: 0.5         # minisom only
 seed: 0

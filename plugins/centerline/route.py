@@ -9,7 +9,8 @@ bending energy), nothing of its code.
 Lengths below are in units of the rod's width ``w`` (pixels, ``2 area / perimeter`` of the
 mask), so one set of limits serves a 4 px sim rod and a 13 px cable in a photograph.
 
-1. **Skeleton.** Holes smaller than ``min_loop_px`` are filled (speckle), the mask is
+1. **Skeleton.** Holes smaller than ``min_loop_px`` are filled (speckle; a thin sliver,
+   the background between two strands that touch, is kept), the mask is
    downsampled by ``f = floor(w / downsample_width_px)`` (1 to 4; a wide cable loses
    nothing, thinning gets f^2 to f^3 times faster) and skeletonized (Zhang's method,
    scikit-image).
@@ -166,7 +167,7 @@ def _outline(mask: np.ndarray, min_loop_px: int) -> tuple[np.ndarray, float, int
         return mask, 1.0, 0
     small, per, loops = [], 0.0, 0
     for c, h in zip(contours, hier[0], strict=True):
-        if h[3] >= 0 and cv2.contourArea(c) < min_loop_px:
+        if h[3] >= 0 and cv2.contourArea(c) < min_loop_px and not _sliver(c):
             small.append(c)
             continue
         per += cv2.arcLength(c, True)
@@ -176,6 +177,19 @@ def _outline(mask: np.ndarray, min_loop_px: int) -> tuple[np.ndarray, float, int
         mask = m8 > 0
     area = float(cv2.countNonZero(m8))
     return mask, max(1.0, 2.0 * area / max(per, 1.0)), loops
+
+
+def _sliver(contour: np.ndarray, min_len_px: float = 8.0, min_elongation: float = 3.0
+            ) -> bool:
+    """A hole that is a thin sliver (at least ``min_len_px`` long, ``min_elongation`` times
+    longer than wide): the background between two strands that touch, not speckle."""
+    import cv2
+
+    if len(contour) < 3:
+        return False
+    (_, _), (a, b), _ = cv2.minAreaRect(contour)
+    lo, hi = min(a, b), max(a, b)
+    return hi >= min_len_px and hi >= min_elongation * max(lo, 1.0)
 
 
 def skeleton_of(mask: np.ndarray, f: int) -> tuple[np.ndarray, np.ndarray]:
@@ -700,6 +714,14 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
         if e == 1:
             S = S[::-1]
         kk = max(2, int(round(tan / f)))
+        if len(S) < 3 and len(Pb[i]) >= 2:
+            # a stub shorter than the trimming (a rod end just beyond a crossing): its
+            # direction is the chord from its far tip to the crossing
+            Q = Pb[i] if e == 0 else Pb[i][::-1]
+            d = Q[0] - Q[-1]
+            n_ = float(np.linalg.norm(d))
+            if n_ > 1e-9:
+                return S[0], d / n_, float(f)
         return S[0], _direction(S, kk), float(f)
 
     # pairing
@@ -729,11 +751,12 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
                     ta, tb = _angle(da, chord), _angle(chord, -db)
                 C[a, b] = C[b, a] = ta * ta + tb * tb
         # leaving a port unpaired loses the rod beyond it: a short free stub (a spur left
-        # by thinning, clutter touching the rod) costs less than a long branch
+        # by thinning, clutter touching the rod) costs less than a long branch, and a stub
+        # ending at a marker (the rod's end) as much as a long one
         single = np.empty(k)
         for a, (i, e) in enumerate(plist):
             far_end = alive[i].b if e == 0 else alive[i].a
-            value = alive[i].length if far_end < 0 else np.inf
+            value = alive[i].length if far_end < 0 and not at_marker(far_end) else np.inf
             single[a] = cfg.unpaired_cost * min(1.0, value / (cfg.unpaired_len_w * w))
         pairs = _pair_ports(C, single, cfg.max_pair_cost)
         if len(pairs) >= 2:
