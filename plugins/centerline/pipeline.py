@@ -123,6 +123,7 @@ class BaseExtractor(Plugin):
         self.last_info_: dict[str, Any] = {}
         self.warnings_ = 0
         self.lengths_: list[float] = []  # lengths of the plausible frames seen by observe()
+        self.bad_in_row_ = 0  # frames observe() rejected since the last good one
 
     @property
     def uses_route(self) -> bool:
@@ -161,6 +162,7 @@ class BaseExtractor(Plugin):
     def reset(self) -> None:
         """Forget state carried between frames (tracking, the learned rod length)."""
         self.lengths_ = []
+        self.bad_in_row_ = 0
 
     def extract(self, image: Any, reference_px: Any = None) -> np.ndarray:
         """(n_points, 2) float pixels (u, v), ordered end to end, equidistant in arc length.
@@ -180,17 +182,25 @@ class BaseExtractor(Plugin):
         check: the markers ``info["markers_px"]`` (else those found), the jump from
         ``previous`` and the expected length: ``info["rod_length_px"]`` when the backend
         knows it, else ``plausibility.expected_length_px``, else learned. Plausible
-        lengths are remembered for learning."""
+        lengths are remembered for learning. The jump is not checked on the frame after a
+        bad one: ``previous`` (the last good centerline) may be stale by then, and a stale
+        reference would reject every frame that follows."""
         info = info or {}
         ref = info.get("reference_px")
-        c, ctx = self._extract(image, ref)
-        if previous is not None and np.shape(previous) == c.shape:
-            if np.linalg.norm(c[::-1] - previous) < np.linalg.norm(c - previous):
-                c = c[::-1].copy()
-                self.last_info_["reversed_to_previous"] = True
-        mk = info.get("markers_px")
-        self._check(c, ctx, None if mk is None else np.asarray(mk, float), previous,
-                    learn=True, given_length=info.get("rod_length_px"))
+        try:
+            c, ctx = self._extract(image, ref)
+            if previous is not None and np.shape(previous) == c.shape:
+                if np.linalg.norm(c[::-1] - previous) < np.linalg.norm(c - previous):
+                    c = c[::-1].copy()
+                    self.last_info_["reversed_to_previous"] = True
+            mk = info.get("markers_px")
+            self._check(c, ctx, None if mk is None else np.asarray(mk, float),
+                        previous if self.bad_in_row_ == 0 else None,
+                        learn=True, given_length=info.get("rod_length_px"))
+        except ObservationError:
+            self.bad_in_row_ += 1
+            raise
+        self.bad_in_row_ = 0
         return c
 
     def _check(self, c: np.ndarray, ctx: dict, markers, previous, learn: bool,

@@ -1,0 +1,219 @@
+"""The rod's route (plugins/centerline/route.py): through self-crossings by minimal bending,
+across gaps within the stated limits, the same path for every extractor, and in the loop
+the same parameterisation before and after a loop forms."""
+
+import cv2
+import numpy as np
+import pytest
+
+from rodexp import registry
+from rodexp.interfaces import Observation
+from rodexp.loop import centerline_of
+from rodexp.plugins.backends.sim.camera import Camera
+from rodexp.plugins.centerline import ordering
+from rodexp.plugins.centerline.route import (
+    CROSSING,
+    INTERPOLATED,
+    RouteConfig,
+    _pair_ports,
+    hermite,
+    route,
+)
+from rodexp.plugins.centerline.som import batch_som
+from rodexp.plugins.tasks.bench_centerline import cut_mask, real_dir
+
+EXTRACTORS = registry.available("centerline")
+
+
+def draw(mask, pts, thickness):
+    cv2.polylines(mask, [np.round(np.asarray(pts) * 16).astype(np.int32).reshape(-1, 1, 2)],
+                  False, 255, thickness, cv2.LINE_8, 4)
+    return mask
+
+
+def alpha(n=400, scale=80.0, c=(300, 240)):
+    """The nodal cubic (t^2 - 1, t (t^2 - 1)): one loop, one crossing at t = +-1."""
+    t = np.linspace(-1.6, 1.6, n)
+    return np.column_stack([c[0] + scale * (t * t - 1), c[1] + scale * t * (t * t - 1)])
+
+
+def two_loops(n=1000):
+    """A cable with two self-crossing loops in a row (a prolate trochoid)."""
+    th = np.linspace(0.6 * np.pi, 5.4 * np.pi, n)
+    return np.column_stack([30 + 30 * th - 70 * np.sin(th), 240 + 70 * np.cos(th)])
+
+
+def s_curve(n=300):
+    s = np.linspace(0, 1, n)
+    return np.column_stack([60 + 500 * s, 240 + 80 * np.sin(2 * np.pi * s)])
+
+
+def coverage(truth, c, px=3.0):
+    return float(np.mean(ordering.polyline_distance(truth, c) <= px))
+
+
+@pytest.mark.parametrize("thickness", [5, 13])
+def test_route_walks_straight_through_a_crossing(thickness):
+    gt = alpha(scale=80.0 if thickness < 10 else 110.0, c=(330, 300))
+    m = draw(np.zeros((620, 720), np.uint8), gt, thickness)
+    rt = route(m > 0)
+    assert rt.info["crossings_resolved"] == 1 and rt.info["route_chains"] == 1
+    assert coverage(gt, rt.points) > 0.98
+    assert np.any(rt.labels == CROSSING) and not np.any(rt.labels == INTERPOLATED)
+    # the path crosses itself exactly once, as the rod does
+    assert ordering.self_crossings(ordering.resample(rt.points, 200)) == 1
+    c = registry.create("centerline", "thinning", n_points=200).extract(m)
+    L = ordering.arc_length(gt)[-1]
+    assert abs(ordering.arc_length(c)[-1] - L) < 0.03 * L
+
+
+def test_route_through_two_loops_and_every_extractor_covers_them():
+    gt = two_loops()
+    m = draw(np.zeros((480, 640), np.uint8), gt, 7)
+    rt = route(m > 0)
+    assert rt.info["crossings_resolved"] == 2
+    assert coverage(gt, rt.points) > 0.98
+    for name in EXTRACTORS:
+        ex = registry.create("centerline", name, n_points=200)
+        c = ex.extract(m)
+        assert coverage(gt, c) > 0.97, name
+        assert ex.last_info_["crossings_resolved"] == 2 and ex.last_info_["self_crossing"]
+        g = gt if np.linalg.norm(c[0] - gt[0]) < np.linalg.norm(c[0] - gt[-1]) else gt[::-1]
+        # one ordered path in the rod's own order: point i is near the i-th true point
+        assert np.linalg.norm(c - ordering.resample(g, 200), axis=1).mean() < 3.0, name
+
+
+def test_shallow_crossing_with_a_long_overlap_is_one_crossing():
+    # two strands crossing at 15 deg: the masks overlap over several widths
+    s = np.linspace(0, 1, 300)
+    a = np.column_stack([50 + 500 * s, 240 + 0.27 * 500 * (s - 0.5)])
+    loop = np.column_stack([550 + 60 * np.sin(np.pi * s), 240 + 0.27 * 250 + 120 * s])
+    b = np.column_stack([550 - 500 * s, 240 + 0.27 * 250 + 120 - 0.27 * 500 * s + 120 * s])
+    gt = np.vstack([a, loop, b])
+    m = draw(np.zeros((520, 700), np.uint8), gt, 11) > 0
+    rt = route(m)
+    assert rt.info["route_chains"] == 1
+    assert coverage(gt, rt.points) > 0.97
+
+
+def test_gap_is_bridged_and_marked_interpolated():
+    s = np.linspace(0, 1, 300)
+    gt = np.column_stack([60 + 500 * s, 240 + 80 * np.sin(2 * np.pi * s)])
+    m = draw(np.zeros((480, 640), np.uint8), gt, 7)
+    cv2.line(m, (300, 100), (330, 400), 0, 20)  # a cable lying across it
+    rt = route(m > 0)
+    assert rt.info["gaps_bridged"] == 1 and rt.info["route_chains"] == 1
+    assert 15.0 < rt.info["gap_px"][0] < 45.0
+    inter = rt.points[rt.labels == INTERPOLATED]
+    assert len(inter) > 10 and np.all(np.abs(inter[:, 0] - 315) < 30)
+    assert coverage(gt, rt.points) > 0.98  # the bridge follows the hidden part
+    ex = registry.create("centerline", "thinning", n_points=100)
+    c = ex.extract(m)
+    flagged = np.asarray(ex.last_info_["interpolated"])
+    assert flagged.shape == (100,) and 2 <= flagged.sum() <= 12
+    assert np.all(np.abs(c[flagged, 0] - 315) < 25)
+
+
+def test_gap_limits_distance_and_alignment():
+    s = np.linspace(0, 1, 100)
+    m = np.zeros((300, 900), np.uint8)
+    draw(m, np.column_stack([50 + 300 * s, 150 + 0 * s]), 7)  # piece A, 300 px
+    draw(m, np.column_stack([400 + 300 * s, 150 + 0 * s]), 7)  # B: 50 px gap, in line
+    rt = route(m > 0)
+    assert rt.info["gaps_bridged"] == 1
+    # the same gap with a tighter length limit (50 px > 5 w): not bridged, the longer kept
+    rt = route(m > 0, RouteConfig(max_gap_w=5.0))
+    assert rt.info["gaps_bridged"] == 0 and rt.info["route_chains"] == 2
+    # a piece whose near end points away from A's end (A's tangent 104 deg off the gap
+    # chord, more than max_gap_turn_rad): the ends do not line up
+    m2 = np.zeros((400, 900), np.uint8)
+    draw(m2, np.column_stack([50 + 300 * s, 150 + 0 * s]), 7)
+    draw(m2, np.column_stack([330 + 300 * s, 200 + 0 * s]), 7)
+    rt = route(m2 > 0)
+    assert rt.info["gaps_bridged"] == 0
+
+
+def test_pairing_and_hermite():
+    # four ports of an X crossing: opposite ones pair (cost ~0), not neighbours
+    C = np.array([[np.inf, 2.5, 0.01, 2.5], [2.5, np.inf, 2.5, 0.02],
+                  [0.01, 2.5, np.inf, 2.5], [2.5, 0.02, 2.5, np.inf]])
+    assert sorted(_pair_ports(C, np.full(4, 2.5), 6.0)) == [(0, 2), (1, 3)]
+    # a T: the stem stays unpaired
+    C3 = np.array([[np.inf, 0.01, 2.4], [0.01, np.inf, 2.4], [2.4, 2.4, np.inf]])
+    assert _pair_ports(C3, np.full(3, 2.5), 6.0) == [(0, 1)]
+    # pairs above max_cost are never made
+    assert _pair_ports(C3, np.full(3, 0.1), 0.001) == []
+    p0, p1 = np.array([0.0, 0.0]), np.array([10.0, 0.0])
+    H = hermite(p0, np.array([1.0, 0.0]), p1, np.array([1.0, 0.0]))
+    assert len(H) == 9 and np.allclose(H[:, 1], 0.0) and np.all(np.diff(H[:, 0]) > 0)
+
+
+def test_windowed_search_agrees_with_the_full_som():
+    # (through a crossing the two differ by design: the windowed search keeps a pixel on
+    # its own strand, the full one may hand it to the other strand's node)
+    gt = s_curve()
+    m = draw(np.zeros((480, 640), np.uint8), gt, 9) > 0
+    rt = route(m)
+    vv, uu = np.nonzero(m)
+    X = np.column_stack([uu, vv]).astype(float)[::3]
+    W0 = ordering.resample(rt.points, 120)
+    sig = [0.7, 0.6, 0.5]
+    full = batch_som(X, W0, sig)
+    fast = batch_som(X, W0, sig, window=3)
+    assert np.abs(full - fast).max() < 1e-6
+
+
+def rod_with_loop(a: float, n: int = 300, length_m: float = 0.8) -> np.ndarray:
+    """(n, 2) metres: an inextensible rod whose tangent turns by 2 pi a over its middle
+    (a >= ~0.8: the middle closes into a loop that crosses the rod)."""
+    s = np.linspace(0.0, 1.0, n)
+    u = np.clip((s - 0.3) / 0.4, 0.0, 1.0)
+    theta = 2.0 * np.pi * a * u * u * (3.0 - 2.0 * u)  # smoothstep
+    ds = length_m / (n - 1)
+    xy = np.column_stack([np.cumsum(np.cos(theta)), np.cumsum(np.sin(theta))]) * ds
+    return xy - xy.mean(axis=0) + [0.3, 0.15]
+
+
+def test_loop_forming_keeps_ends_and_parameterisation():
+    """A rod closing a loop frame by frame, through the loop's centerline_of: every frame
+    plausible and within 2 px (mean ordered error) of the truth, end 0 always first (the
+    ends never swap), the same parameterisation before and after the loop forms."""
+    cam = Camera()
+    ex = registry.create("centerline", "som")
+    prev = None
+    errs, crossed = [], []
+    for a in np.linspace(0.0, 1.0, 11):
+        img, info = cam.render(rod_with_loop(a))
+        obs = Observation(r=np.zeros(2), image=img,
+                          info={"reference_px": info["markers_px"][0],
+                                "markers_px": info["markers_px"]})
+        c = centerline_of(obs, ex, previous=prev)
+        g = ordering.resample(info["centerline_px"], len(c))
+        errs.append(float(np.linalg.norm(c - g, axis=1).mean()))
+        crossed.append(ex.last_info_["self_crossing"])
+        prev = c
+    assert crossed[0] is False and crossed[-1] is True  # a loop forms on the way
+    assert max(errs) < 2.0, errs
+
+
+@pytest.mark.skipif(real_dir("") is None, reason="shared photographs not available")
+@pytest.mark.parametrize("name", ["img57", "img92", "img24"])  # the issue's worst masks
+def test_real_masks_with_loops_are_covered(name):
+    from skimage.morphology import skeletonize
+
+    m = cv2.imread(str(real_dir("") / "masks" / f"{name}.png"), cv2.IMREAD_GRAYSCALE) > 0
+    sk = np.column_stack(np.nonzero(skeletonize(m))[::-1]).astype(float)
+    for ex_name in ("thinning", "som"):
+        c = registry.create("centerline", ex_name, n_points=200).extract(m)
+        assert coverage(sk, c) >= 0.95, (name, ex_name)
+    # the same cable under another cable (gaps); a cut right across a crossing can still
+    # lose a branch (measured: two of these nine cuts at ~0.5, the others >= 0.94), hence
+    # the mean
+    covs = []
+    for seed in range(3):
+        cut = cut_mask(m, 1, np.random.default_rng(seed))
+        assert cut.sum() < m.sum()
+        c = registry.create("centerline", "thinning", n_points=200).extract(cut)
+        sk_cut = np.column_stack(np.nonzero(skeletonize(cut))[::-1]).astype(float)
+        covs.append(coverage(sk_cut, c))
+    assert np.mean(covs) >= 0.75, covs
