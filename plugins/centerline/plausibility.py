@@ -22,7 +22,9 @@ Measured (``measure``; ``info["plausibility"]`` of the extractor holds the value
   red markers found in the frame), the larger distance between an end point and its marker
   (the better of the two assignments), divided by the reference length (the expected
   length, else the larger of the centerline's length and the marker distance). Each
-  gripper holds one end. Limit ``max_end_marker_rel``.
+  gripper holds one end. Limit ``max_end_marker_rel``; a distance of up to
+  ``max_end_marker_w`` rod widths always passes (a marker sits a fixed few widths beyond
+  its end: on a short rod that is a large fraction of the length).
 * ``length_ratio``: the centerline's length / the expected length, when one is known:
   ``expected_length_px`` if set, else (in the servo loop, ``observe``) the median length of
   the first ``learn_frames`` plausible frames. A rod does not stretch or shrink much.
@@ -60,6 +62,7 @@ class PlausibilityConfig:
     max_off_mask_frac: float = 0.4
     max_off_mask_run: float = 0.4
     max_end_marker_rel: float = 0.07
+    max_end_marker_w: float = 4.0  # ... or within 4 rod widths
     expected_length_px: float = 0.0  # 0: learned in the loop from the first good frames
     learn_frames: int = 3
     min_length_ratio: float = 0.9
@@ -71,7 +74,8 @@ class PlausibilityConfig:
             v = getattr(self, k)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"plausibility.{k} must be in [0, 1], got {v}")
-        for k in ("max_end_marker_rel", "expected_length_px", "min_length_ratio",
+        for k in ("max_end_marker_rel", "max_end_marker_w", "expected_length_px",
+                  "min_length_ratio",
                   "max_length_ratio", "max_jump_rel"):
             if getattr(self, k) < 0:
                 raise ValueError(f"plausibility.{k} must be >= 0, got {getattr(self, k)}")
@@ -137,6 +141,7 @@ def measure(c: np.ndarray, mask: np.ndarray, offset, width: float,
         d = min(max(np.linalg.norm(a - mk[0]), np.linalg.norm(b - mk[1])),
                 max(np.linalg.norm(a - mk[1]), np.linalg.norm(b - mk[0])))
         out["end_marker_rel"] = float(d) / max(ref_len, 1e-9)
+        out["end_marker_w"] = float(d) / max(width, 1e-9)
     if expected_length > 0:
         out["length_ratio"] = L / expected_length
     if previous is not None and np.shape(previous) == c.shape:
@@ -187,6 +192,9 @@ def check(measures: dict[str, float], cfg: PlausibilityConfig, where: str = "") 
                    and v > lim)
         else:
             off = lim > 0 and v < lim
+        if off and name == "end_marker_rel" and measures.get(
+                "end_marker_w", np.inf) <= cfg.max_end_marker_w:
+            off = False  # within a few rod widths of its marker: fine on any rod length
         if off:
             raise ObservationError(
                 f"{where}implausible centerline: it {text} ({name} = {v:.3g}, limit "

@@ -48,18 +48,27 @@ def test_bench_runs_and_reports(tmp_path, real):
     if real and real_dir("") is None:
         pytest.skip("shared photographs not available")
     task = registry.create("task", "bench_centerline", n_frames=2, real_max_images=real,
-                           difficulties=["clean", "occlusion"], warmup=0, plots=False)
+                           difficulties=["clean", "occlusion", "crossed", "noise150"],
+                           warmup=0, plots=False)
     ctx = Ctx(tmp_path)
     m = task.run(ctx)
     for name in ("som", "kmeans", "thinning"):
         assert np.isfinite(m[f"extract_ms_{name}"])
         assert m[f"centerline_error_px_{name}"] <= 1.5
         assert f"ordered_error_px_{name}_occlusion" in m
+        assert m[f"failures_{name}_clean"] == 0 and m[f"wrong_{name}_clean"] == 0
+        # a rod under another rod: bridged, within a few px
+        assert m[f"ordered_error_worst_px_{name}_crossed"] <= 3.0
+        assert m[f"failures_{name}_noise150"] == 2 and m[f"wrong_{name}_noise150"] == 0
         if real:
-            assert 0.0 <= m[f"real_coverage_{name}"] <= 1.0
+            assert 0.9 <= m[f"real_coverage_{name}"] <= 1.0
+            assert 0.0 <= m[f"gaps_coverage_{name}"] <= 1.0
+            assert m[f"gaps_gaps_bridged_{name}"] >= 1.0
     assert m["extract_ms"] == m["extract_ms_som"]
     md = ctx.texts["bench_centerline.md"]
     assert "1.68 s" in md and "| som | clean |" in md
+    if real:
+        assert "| mbest_s1 (one cable, self-crossing loops) | 0.997 (worst 0.92), 22 ms" in md
     assert (tmp_path / "bench_centerline.json").exists()
 
 
