@@ -33,11 +33,13 @@ Measured (``measure``; ``info["plausibility"]`` of the extractor holds the value
   between the two, divided by the reference length. One control period moves the rod by a
   few pixels. Limit ``max_jump_rel``.
 
-The defaults were set from measured values on the sim camera frames (see
-``tests/plugins/test_centerline_plausibility.py``): they accept every clean, noisy-but-
-correct (noise 50), blurred, cluttered (100 blobs) and moderately occluded (up to 0.3 of
-the rod hidden) frame, and reject the SOM's wrong curves at noise 100 and 150, occlusion
-0.9 and clutter 500.
+The defaults were set from measured distributions of correct centerlines (RMS error <= 5
+px against the truth): on the sim camera frames end_marker_rel 0.04-0.05 and length_ratio
+0.95-1.02, on the UR5 simulated cell (1500 random-motion frames) end_marker_rel <= 0.071
+(<= 3.9 rod widths) and length_ratio >= 0.97. They accept every correct clean, noise-50,
+blurred, cluttered (100 blobs) and occluded (0.12) frame, and reject the wrong ones at
+noise 150, occlusion 0.9 and clutter 500 (``tests/plugins/test_centerline_plausibility.py``;
+``bench_centerline`` counts rejections and accepted-but-wrong frames per level).
 """
 
 from __future__ import annotations
@@ -61,8 +63,8 @@ class PlausibilityConfig:
     min_mask_coverage: float = 0.5
     max_off_mask_frac: float = 0.4
     max_off_mask_run: float = 0.4
-    max_end_marker_rel: float = 0.07
-    max_end_marker_w: float = 4.0  # ... or within 4 rod widths
+    max_end_marker_rel: float = 0.1
+    max_end_marker_w: float = 6.0  # ... or within 6 rod widths
     expected_length_px: float = 0.0  # 0: learned in the loop from the first good frames
     learn_frames: int = 3
     min_length_ratio: float = 0.9
