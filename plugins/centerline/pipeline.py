@@ -190,6 +190,7 @@ class BaseExtractor(Plugin):
         try:
             c, ctx = self._extract(image, ref)
             if previous is not None and np.shape(previous) == c.shape:
+                c, ctx = self._closest_to(previous, c, ctx, image, ref)
                 if np.linalg.norm(c[::-1] - previous) < np.linalg.norm(c - previous):
                     c = c[::-1].copy()
                     self.last_info_["reversed_to_previous"] = True
@@ -202,6 +203,40 @@ class BaseExtractor(Plugin):
             raise
         self.bad_in_row_ = 0
         return c
+
+    def _closest_to(self, previous: np.ndarray, c: np.ndarray, ctx: dict, image: Any,
+                    ref: Any) -> tuple[np.ndarray, dict]:
+        """At ambiguous crossings (two pairings that bend about as little), the pairing
+        whose centerline is nearest ``previous`` (either orientation), when it is clearly
+        nearer (by 30 %) than the least-bending one: the rod does not jump between frames,
+        so neither does its parameterisation. Up to 3 ambiguous crossings (8
+        alternatives); each is one more extraction of this frame."""
+        import itertools
+
+        n_amb = int(self.last_info_.get("ambiguous_crossings", 0))
+        if n_amb == 0:
+            return c, ctx
+
+        def dist(x: np.ndarray) -> float:
+            return float(min(np.linalg.norm(x - previous), np.linalg.norm(x[::-1] - previous)))
+
+        first = best = (dist(c), c, ctx, self.last_info_)
+        d0 = first[0]
+        n_warn = self.warnings_
+        for r in range(1, min(n_amb, 3) + 1):
+            for flips in itertools.combinations(range(min(n_amb, 3)), r):
+                c2, ctx2 = self._extract(image, ref, frozenset(flips))
+                d2 = dist(c2)
+                if d2 < best[0]:
+                    best = (d2, c2, ctx2, self.last_info_)
+        if best[0] > 0.7 * d0:
+            # not clearly nearer (a loop just forming, where no pairing resembles the frame
+            # before): the least-bending pairing stands
+            best = first
+        _, c, ctx, self.last_info_ = best
+        self.warnings_ = n_warn  # one frame, however many extractions
+        self.last_info_["crossing_pairing_from_previous"] = best is not first
+        return c, ctx
 
     def _check(self, c: np.ndarray, ctx: dict, markers, previous, learn: bool,
                given_length: float | None = None) -> None:
@@ -225,7 +260,8 @@ class BaseExtractor(Plugin):
         if learn and pc.expected_length_px <= 0 and len(self.lengths_) < pc.learn_frames:
             self.lengths_.append(ms["length_px"])
 
-    def _extract(self, image: Any, reference_px: Any = None) -> tuple[np.ndarray, dict]:
+    def _extract(self, image: Any, reference_px: Any = None,
+                 flips: frozenset = frozenset()) -> tuple[np.ndarray, dict]:
         cfg = self.cfg
         t0 = time.perf_counter()
         prep = prepare(image, cfg.mask,
@@ -241,7 +277,7 @@ class BaseExtractor(Plugin):
         t1 = time.perf_counter()
         rt = None
         if self.uses_route:
-            rt = self._route(prep, info)
+            rt = self._route(prep, info, flips)
             X = subsample(rt.pixels, cfg.max_pixels)
             curve = np.asarray(self._curve(X, prep, info, 1.0, rt), dtype=float)
         else:
@@ -284,7 +320,7 @@ class BaseExtractor(Plugin):
                "skeleton": None if rt is None else rt.skeleton}
         return c, ctx
 
-    def _route(self, prep: Prepared, info: dict) -> Route:
+    def _route(self, prep: Prepared, info: dict, flips: frozenset = frozenset()) -> Route:
         """The rod's route in frame pixels, with ``rt.pixels``: the mask's pixels along it
         (within w / 2 + 2 px)."""
         import cv2
@@ -293,7 +329,7 @@ class BaseExtractor(Plugin):
         off = np.asarray(prep.offset, dtype=float)
         mk = None if prep.markers is None else np.asarray(prep.markers, float) - off
         try:
-            rt = route(prep.mask, cfg.route, cfg.min_loop_px, mk)
+            rt = route(prep.mask, cfg.route, cfg.min_loop_px, mk, flips=flips)
         except ValueError as exc:
             raise ObservationError(f"{type(self).__name__}: {exc}") from exc
         info.update(rt.info)

@@ -37,6 +37,10 @@ mask), so one set of limits serves a 4 px sim rod and a 13 px cable in a photogr
    cost exceeds ``max_pair_cost`` is never made. Paired ports are joined by a cubic Hermite
    connector (tangents d_a and -d_b): the path walks straight through the crossing and on
    along the same strand, loops included. Connector points are labelled ``CROSSING``.
+   Where the second-best pairing costs less than ``ambiguous_cost`` more (two strands
+   crossing at a shallow angle can be paired either way with almost the same bending), the
+   crossing is *ambiguous* (``info["ambiguous_crossings"]``): the extractor's ``observe``
+   then takes, of the pairings, the one that matches the previous frame (``flips``).
 5. **Chains.** Branches and connectors form chains from free end to free end. A closed
    chain (no free end: a mis-paired crossing, or an end hidden inside one) is opened at its
    costliest connector.
@@ -113,6 +117,7 @@ class RouteConfig:
     unpaired_cost: float = 2.5  # cost of leaving one port unpaired (theta^2 units) ...
     unpaired_len_w: float = 4.0  # ... scaled by min(1, length / this x w) for a free stub
     max_pair_cost: float = 2.0  # two turns of 57 deg (or one of 81): never paired
+    ambiguous_cost: float = 1.0  # a second pairing within this of the best: ambiguous
     bridge_gaps: bool = True
     max_gap_w: float = 30.0
     max_gap_frac: float = 0.7
@@ -405,17 +410,18 @@ def _matchings_of(items: list[int]):
             yield [(a, j)] + sub
 
 
-def _pair_ports(cost: np.ndarray, single: np.ndarray, max_cost: float
-                ) -> list[tuple[int, int]]:
+def _pair_ports(cost: np.ndarray, single: np.ndarray, max_cost: float,
+                runner_up: list | None = None) -> list[tuple[int, int]]:
     """Pairs of least total cost: cost (k, k) of pairing two ports, single (k,) of leaving
     one unpaired; pairs above ``max_cost`` are never made. Exhaustive for up to 8 ports,
-    greedy beyond."""
+    greedy beyond. ``runner_up`` (a list, exhaustive case): receives (cost margin, pairs)
+    of the second-best matching with as many pairs as the best."""
     k = len(cost)
     if k <= 1:
         return []
     single = np.asarray(single, dtype=float)
     if k <= 8:
-        best, best_c = [], float(single.sum())
+        found = []  # (total cost, pairs)
         for m in _matchings_of(list(range(k))):
             c = 0.0
             ok = True
@@ -428,11 +434,16 @@ def _pair_ports(cost: np.ndarray, single: np.ndarray, max_cost: float
                         ok = False
                         break
                     c += cij
-                if c >= best_c:
-                    ok = False
-                    break
-            if ok and c < best_c:
-                best, best_c = [t for t in m if len(t) == 2], c
+            if ok:
+                found.append((c, [t for t in m if len(t) == 2]))
+        if not found:
+            return []
+        found.sort(key=lambda x: x[0])
+        best_c, best = found[0]
+        if runner_up is not None:
+            alt = [f for f in found[1:] if len(f[1]) == len(best) and f[1] != best]
+            if alt:
+                runner_up.append((alt[0][0] - best_c, alt[0][1]))
         return best
     out, used = [], set()
     order = np.dstack(np.unravel_index(np.argsort(cost, axis=None), cost.shape))[0]
@@ -505,9 +516,12 @@ def _match_gaps(cands: list[tuple], n_ends: int, single: float) -> list[tuple]:
 
 # ---------------------------------------------------------------------------- route
 def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 50,
-          markers: np.ndarray | None = None, width: float | None = None) -> Route:
+          markers: np.ndarray | None = None, width: float | None = None,
+          flips: Any = None) -> Route:
     """The ordered route through the rod in the bool ``mask`` (its own pixel frame); see
     the module doc. ``markers``: (2, 2) marker centres (u, v) in the mask's frame or None.
+    ``flips``: indices (in the order met, ``info["ambiguous_crossings"]`` of them) of the
+    ambiguous crossings to pair the second-best way.
     Raises ValueError for an empty mask."""
     cfg = cfg or RouteConfig()
     mask = np.ascontiguousarray(mask, dtype=bool)
@@ -729,6 +743,8 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
     pair_cost: dict[tuple[int, int], float] = {}
     n_crossings = 0
     n_junctions = 0
+    n_ambiguous = 0
+    flips = frozenset(flips or ())
     for plist in ports.values():
         k = len(plist)
         if k >= 3:
@@ -758,15 +774,23 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
             far_end = alive[i].b if e == 0 else alive[i].a
             value = alive[i].length if far_end < 0 and not at_marker(far_end) else np.inf
             single[a] = cfg.unpaired_cost * min(1.0, value / (cfg.unpaired_len_w * w))
-        pairs = _pair_ports(C, single, cfg.max_pair_cost)
+        alt: list = []
+        pairs = _pair_ports(C, single, cfg.max_pair_cost, alt)
         if len(pairs) >= 2:
             n_crossings += 1
+        if pairs and alt and alt[0][0] < cfg.ambiguous_cost:
+            # two pairings bend about as little (a shallow crossing): which one is the
+            # rod's is decided by the caller (the previous frame), see ``flips``
+            if n_ambiguous in flips:
+                pairs = alt[0][1]
+            n_ambiguous += 1
         for a, b in pairs:
             partner[plist[a]] = plist[b]
             partner[plist[b]] = plist[a]
             pair_cost[plist[a]] = pair_cost[plist[b]] = float(C[a, b])
     info["junctions"] = n_junctions
     info["crossings_resolved"] = n_crossings
+    info["ambiguous_crossings"] = n_ambiguous
 
     # --- chains: walk branches through the pairings
     def connector(i: int, e: int, j: int, ej: int) -> np.ndarray:

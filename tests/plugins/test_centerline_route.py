@@ -196,6 +196,31 @@ def test_loop_forming_keeps_ends_and_parameterisation():
     assert max(errs) < 2.0, errs
 
 
+def test_ambiguous_crossing_follows_the_previous_frame():
+    """A loop closing past 360 deg: at a = 1.15 two pairings of the crossing bend about as
+    much and the least-bending one is not the rod's. On its own the frame is read wrong;
+    after the frame before it (a = 1.1, unambiguous) the pairing matching it is taken."""
+    cam = Camera()
+    frames = [cam.render(rod_with_loop(a)) for a in (1.1, 1.15)]
+
+    def info_of(info):
+        return {"reference_px": info["markers_px"][0], "markers_px": info["markers_px"]}
+
+    def err(c, info):
+        return float(np.linalg.norm(c - ordering.resample(info["centerline_px"], len(c)),
+                                    axis=1).mean())
+
+    alone = registry.create("centerline", "thinning")
+    c = alone.observe(frames[1][0], info_of(frames[1][1]))
+    assert alone.last_info_["ambiguous_crossings"] == 1 and err(c, frames[1][1]) > 8.0
+    ex = registry.create("centerline", "thinning")
+    prev = ex.observe(frames[0][0], info_of(frames[0][1]))
+    assert err(prev, frames[0][1]) < 1.5
+    c = ex.observe(frames[1][0], info_of(frames[1][1]), previous=prev)
+    assert ex.last_info_["crossing_pairing_from_previous"] is True
+    assert err(c, frames[1][1]) < 1.5
+
+
 @pytest.mark.skipif(real_dir("") is None, reason="shared photographs not available")
 @pytest.mark.parametrize("name", ["img57", "img92", "img24"])  # the issue's worst masks
 def test_real_masks_with_loops_are_covered(name):
