@@ -19,6 +19,7 @@ max_iter: 10               # Lloyd iterations (the spread init is close already)
 tol: 0.001
 backend: numpy             # numpy (vectorised Lloyd, same algorithm) | sklearn (sklearn.cluster.KMeans)
 search_window: 3           # route init: a pixel's centre searched within +-3 of its last one
+pixels_per_node: 12        # route start: at least 12 of the rod's pixels per node (subsample)
 minibatch: false           # sklearn only: MiniBatchKMeans instead of KMeans
 seed: 0
 mask:                      # segmentation (rodexp/plugins/centerline/mask.py); a mask input skips it

@@ -22,6 +22,7 @@ tracking: false            # warm start from the previous frame's map
 tracking_iterations: 3
 backend: numpy             # numpy (vectorised batch SOM) | minisom (the paper's toolbox; slow)
 search_window: 3           # route start: a pixel's node searched within +-3 of its last one
+pixels_per_node: 12        # route start: at least 12 of the rod's pixels per node (subsample)
 minisom_iterations: 3000
 learning_rate: 0.5         # minisom only
 seed: 0

@@ -37,6 +37,7 @@ class KMeansConfig(ExtractorConfig):
     max_pixels: int = 800
     n_clusters: int = 0  # 0: max(n_points, route length / cluster_spacing_px) (route init)
     cluster_spacing_px: float = 20.0  # n_clusters = 0 and init route only; 0: n_points
+    pixels_per_node: int = 12  # route start: at least this many pixels per node (subsample)
     init: str = "route"  # route | spread | k-means++
     max_iter: int = 10
     tol: float = 1e-3
@@ -112,8 +113,8 @@ class KMeansExtractor(BaseExtractor):
             # a long rod gets more centres (and pixels), so chords stay on the rod
             k_len = int(round(ordering.arc_length(rt.points)[-1] / c.cluster_spacing_px))
             k = max(k, k_len)
-        if rt is not None and len(X) < 12 * k:
-            X = subsample(rt.pixels, max(c.max_pixels, 12 * k))  # >= 12 pixels per centre
+        if rt is not None and len(X) < c.pixels_per_node * k:
+            X = subsample(rt.pixels, max(c.max_pixels, c.pixels_per_node * k))
         Xu = np.unique(X, axis=0) if len(X) < 4 * k else X
         k = max(3, min(k, len(Xu)))
         info["n_clusters"] = int(k)

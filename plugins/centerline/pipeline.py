@@ -339,12 +339,16 @@ class BaseExtractor(Plugin):
             else prep.mask.astype(np.uint8)
         # the rod's pixels: within w / 2 + 2 px of the route (blobs on the rod, clutter
         # touching it and pieces the route left out would pull nodes and centres away)
-        band = np.zeros_like(m8)
-        pts = np.round((rt.points - off) * 4).astype(np.int32).reshape(-1, 1, 2)
-        cv2.polylines(band, [pts], False, 1, int(round(rt.width + 4)), cv2.LINE_8, 2)
-        pts_px = cv2.findNonZero(cv2.bitwise_and(band, m8))
-        rt.pixels = (prep.pixels if pts_px is None
-                     else pts_px.reshape(-1, 2).astype(float) + off)
+        # (drawn on a grid coarser by fd for a wide rod, looked up at every pixel)
+        fd = max(1, int(rt.width // 4))
+        h, w = m8.shape
+        band = np.zeros((h // fd + 2, w // fd + 2), np.uint8)
+        pts = np.round((rt.points - off + 0.5) / fd * 4).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(band, [pts], False, 1, max(1, int(round((rt.width + 4) / fd))),
+                      cv2.LINE_8, 2)
+        g = np.floor((prep.pixels - off + 0.5) / fd).astype(int)
+        keep = band[g[:, 1], g[:, 0]] > 0
+        rt.pixels = prep.pixels[keep] if keep.any() else prep.pixels
         return rt
 
     def _curve_by_pieces(self, prep: Prepared, info: dict, reference_px) -> np.ndarray:

@@ -110,19 +110,26 @@ def measure(c: np.ndarray, mask: np.ndarray, offset, width: float,
         else mask.astype(np.uint8)
     n_mask = int(cv2.countNonZero(m8))
     q = c - np.asarray(offset, dtype=float)
-    # coverage of the mask: pixels within w / 2 + 2 of the curve
+    # coverage: skeleton pixels within w / 2 + 2 of the curve
     r = 0.5 * width + 2.0
-    band = np.zeros_like(m8)
-    pts = np.round(q * 4).astype(np.int32).reshape(-1, 1, 2)
-    cv2.polylines(band, [pts], False, 1, max(1, int(round(2 * r))), cv2.LINE_8, 2)
     if skeleton is not None and len(skeleton):
-        k = np.round(np.asarray(skeleton, float) - np.asarray(offset, float)).astype(int)
-        h, w = band.shape
-        ok = (k[:, 0] >= 0) & (k[:, 0] < w) & (k[:, 1] >= 0) & (k[:, 1] < h)
+        # the band drawn on a grid coarser by fd (a wide rod: 1 / fd^2 of the drawing)
+        fd = max(1, int(width // 4))
+        h, w = m8.shape
+        band = np.zeros((h // fd + 2, w // fd + 2), np.uint8)
+        pts = np.round((q + 0.5) / fd * 4).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(band, [pts], False, 1, max(1, int(round(2 * r / fd))), cv2.LINE_8, 2)
+        k = np.floor((np.asarray(skeleton, float) - np.asarray(offset, float) + 0.5)
+                     / fd).astype(int)
+        bh, bw = band.shape
+        ok = (k[:, 0] >= 0) & (k[:, 0] < bw) & (k[:, 1] >= 0) & (k[:, 1] < bh)
         hit = np.zeros(len(k), bool)
         hit[ok] = band[k[ok, 1], k[ok, 0]] > 0
         out["mask_coverage"] = float(np.mean(hit))
     else:
+        band = np.zeros_like(m8)
+        pts = np.round(q * 4).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(band, [pts], False, 1, max(1, int(round(2 * r))), cv2.LINE_8, 2)
         out["mask_coverage"] = (float(cv2.countNonZero(cv2.bitwise_and(band, m8)))
                                 / max(n_mask, 1))
     # points off the mask: no rod pixel within tol px (a disc of offsets around each point)

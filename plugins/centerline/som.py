@@ -53,6 +53,7 @@ class SOMConfig(ExtractorConfig):
     max_pixels: int = 600  # the SOM needs few samples per node; fewer pixels = faster
     n_nodes: int = 0  # 0: max(n_points, rod length / node_spacing_px)
     node_spacing_px: float = 20.0  # n_nodes = 0 only; 0: always n_points nodes
+    pixels_per_node: int = 12  # route start: at least this many pixels per node (subsample)
     iterations: int = 5
     sigma_start: float = 1.5
     sigma_end: float = 0.5
@@ -204,9 +205,9 @@ class SOMExtractor(BaseExtractor):
                 # a long rod gets more nodes, so chords stay on the rod
                 k_len = int(round(ordering.arc_length(start)[-1] / c.node_spacing_px * frac))
                 k = max(k, k_len)
-            if len(X) < 12 * k and rt is not None:
+            if len(X) < c.pixels_per_node * k and rt is not None:
                 # at least 12 pixels per node: fewer leave nodes off the rod's middle
-                X = subsample(rt.pixels, max(c.max_pixels, 12 * k))
+                X = subsample(rt.pixels, max(c.max_pixels, c.pixels_per_node * k))
             W0 = ordering.resample(start, k)
             if on_route:
                 fixed = route_labels(rt, k) != SKELETON

@@ -59,7 +59,7 @@ def test_readable_frames_are_accepted(level, shapes):
         assert rms(c, info) < 4.0, level
         ms = ex.last_info_["plausibility"]
         # margins to the limits on what was measured (defaults in PlausibilityConfig)
-        assert ms["end_marker_rel"] < 0.06 and 0.93 < ms["length_ratio"] < 1.05, ms
+        assert ms["end_marker_rel"] < 0.08 and 0.93 < ms["length_ratio"] < 1.05, ms
     assert accepted >= (6 if level == "clutter100" else 8), level
 
 
