@@ -64,7 +64,7 @@ class PlausibilityConfig:
     max_off_mask_frac: float = 0.4
     max_off_mask_run: float = 0.4
     max_end_marker_rel: float = 0.1
-    max_end_marker_w: float = 6.0  # ... or within 6 rod widths
+    max_end_marker_w: float = 3.0  # ... or within 3 rod widths
     expected_length_px: float = 0.0  # 0: learned in the loop from the first good frames
     learn_frames: int = 3
     min_length_ratio: float = 0.9

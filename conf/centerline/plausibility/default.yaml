@@ -9,7 +9,7 @@ min_mask_coverage: 0.5       # >= 50 % of the rod's skeleton within w / 2 + 2 px
 max_off_mask_frac: 0.4       # <= 40 % of the points off the rod mask (bridged gaps, chords)
 max_off_mask_run: 0.4        # no stretch off the mask longer than 40 % of the length
 max_end_marker_rel: 0.1      # each end within 0.1 x the rod length of its marker (when markers are known) ...
-max_end_marker_w: 6.0        # ... or within 6 rod widths (a marker sits a few widths beyond its end)
+max_end_marker_w: 3.0        # ... or within 3 rod widths (a marker sits a few widths beyond its end: short rods)
 expected_length_px: 0.0      # the rod's length in pixels; 0: learned in the loop (below) or backend info
 learn_frames: 3              # learned: the median length of the first 3 plausible frames
 min_length_ratio: 0.9        # length / expected length in [0.9, 1.1]
