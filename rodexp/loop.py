@@ -396,6 +396,9 @@ class _Run:
             if cfg.on_bad_observation == "abort" or self.bad_in_row > cfg.max_bad_frames:
                 self.reason = "bad_observation"
                 self.message = f"{self.bad_in_row} bad frame(s): {exc}"
+                report_lost = getattr(backend, "report_lost", None)
+                if callable(report_lost):  # a robot's watchdog: stop, latch until reset
+                    report_lost(self.message)
                 return False
             self.holding = cfg.on_bad_observation == "hold"
             return True

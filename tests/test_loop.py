@@ -295,3 +295,21 @@ def test_refine_on_the_centerline_finishes_what_blind_features_cannot():
                      loop.ServoConfig(tol=1e-6, refine="centerline"), obs, J0)
     assert res.converged and res.refined and res.steps_explore == 4
     assert res.steps < 100
+
+
+def test_a_target_aborted_for_bad_frames_trips_the_robots_watchdog():
+    class Watched(GlitchyRod):
+        lost = None
+
+        def report_lost(self, reason):
+            self.lost = reason
+
+    rod = Watched(set(range(3, 60)), q=2)
+    feats = Proj(np.random.default_rng(4).normal(size=(4, 40)))
+    c_star = (rod.c0 + rod.B @ np.array([0.05, -0.04])).reshape(-1, 2)
+    res = loop.servo(rod, feats, registry.create("estimator", "r1"),
+                     registry.create("controller", "mpc"), c_star,
+                     loop.ServoConfig(tol=1e-6, max_bad_frames=4), rod.reset(),
+                     feats.W @ rod.B)
+    assert res.reason == "bad_observation" and "5 bad frame(s)" in rod.lost
+    assert all(np.all(u == 0) for u in rod.commands[3:])  # held still meanwhile

@@ -226,14 +226,19 @@ class MPC(Plugin):
         # LAPACK dgesv directly: the LU solve behind np.linalg.solve without its per-call
         # overhead (about 10 us on a 2 x 2 / 6 x 6 system); info > 0: singular
         _, _, x, info = _lapack.dgesv(lhs, rhs)  # copies: lhs, rhs intact for the fallback
-        if info == 0:
+        if info == 0 and math.isfinite(float(x.sum())):
             return x
-        try:
-            return np.linalg.solve(lhs, rhs)
-        except np.linalg.LinAlgError:
-            # Q > 0 makes lhs positive definite in exact arithmetic; a J with entries so
-            # large that Q is lost in rounding can still make it singular: least squares
-            return np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+        # Q > 0 makes lhs positive definite in exact arithmetic; a J whose entries span
+        # hundreds of orders of magnitude defeats plain LU (inf, or singular in rounding):
+        # solve the system scaled to a unit diagonal, then by least squares
+        d = np.sqrt(np.maximum(np.abs(np.diag(lhs)), 1e-300))
+        scaled = lhs / np.outer(d, d)
+        _, _, y, info = _lapack.dgesv(scaled, rhs / d)
+        x = y / d
+        if info == 0 and math.isfinite(float(x.sum())):
+            return x
+        x = np.linalg.lstsq(scaled, rhs / d, rcond=None)[0] / d
+        return x if math.isfinite(float(x.sum())) else np.zeros_like(rhs)
 
 
 @dataclass

@@ -169,3 +169,16 @@ def test_qp_keeps_the_end_distance_for_any_step_limit(max_step):
         obs = b.apply(u)  # raises InfeasibleCommandError on an overstretching step
     d = b.end_distance_m(b.ends_from_r(b.r))
     assert d > 0.99 * b.cfg.max_end_distance_ratio * b.rod_length_m  # it got to the limit
+
+
+@pytest.mark.parametrize("J", [
+    [[2.56721e5, 2.12397e5, 1.73884641e-242]],  # found by hypothesis: LU gave +-inf
+    [[9.2e-234, 1.80371e5, 2.02542e5, 0, 0], [1, 0, 0, 1, 0]],
+])
+def test_closed_form_stays_finite_on_entries_of_wildly_different_size(J):
+    J = np.array(J, dtype=float)
+    p = J.shape[0]
+    for constraints in ("none", "qp"):
+        u = registry.create("controller", "mpc", constraints=constraints).command(
+            np.zeros(p), np.ones(p), J)
+        assert u.shape == (J.shape[1],) and np.all(np.isfinite(u))
