@@ -77,7 +77,7 @@ def test_default_deform_converges_and_is_tracked(shared_outputs):
     assert (run_dir / "metrics.jsonl").read_text().count('"T3"') == int(m["steps"])
 
     # a second run neither regenerates nor refits the features
-    _run(["seed=1"], outputs)
+    _run(["estimator=bfgs"], outputs)  # another estimator, the same features
     _, runs = _runs(outputs, "deform")
     newest = max(runs, key=lambda r: r.info.start_time)
     assert newest.data.tags["rodexp.features_source"] == "cache"
