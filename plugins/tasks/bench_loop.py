@@ -11,8 +11,11 @@
    ``update_us_<name>_<p>x<q>`` (median) and ``update_us_p90_<name>_<p>x<q>``. The same
    for every registered controller (``controllers``; empty = all): ``command(s, s*, J)``
    with a random J of that shape, ``command_us_<name>_<p>x<q>`` and
-   ``command_us_p90_<name>_<p>x<q>``. Summary: ``update_us_max_median`` (the largest
-   median over estimators and shapes) and ``command_us_max_median``.
+   ``command_us_p90_<name>_<p>x<q>``; a controller that keeps the backend's limits
+   (``accepts_constraints``, the QP MPC) also with limits like the dual-arm layout's near
+   its stretch limit (:func:`bench_constraints`), as ``<name>_limits``. Summary:
+   ``update_us_max_median`` (the largest median over estimators and shapes) and
+   ``command_us_max_median``.
 2. Recovery (``recovery: true``). For every estimator and every shape of
    ``recovery_shapes`` (4 x 2, 3 x 3, 4 x 6, 6 x 6): the contract suite's recovery rule
    (:func:`rodexp.plugins.estimators.benchmark.recovery_errors`, ``recovery_draws`` draws
@@ -106,18 +109,39 @@ def _variant_kind(label: str, spec: dict[str, Any]) -> str:
     )
 
 
-def _command_times_us(ctrl: Any, p: int, q: int, n: int, warmup: int, seed: int) -> np.ndarray:
+def bench_constraints(q: int, rng: np.random.Generator) -> Any:
+    """Limits like the dual-arm layout's near its stretch limit: a box of +-5 cm around the
+    pose, 1 cm / 0.1 rad steps, and the distance between two grippers (x, y of DOFs 0, 1
+    and q-3, q-2; a single gripper against a fixed clamp when q < 6) 3 mm inside its limit,
+    so that the distance binds on part of the commands."""
+    from rodexp.interfaces import DistanceLimit, StepConstraints
+
+    M = np.zeros((2, q))
+    if q >= 6:
+        M[0, 0], M[1, 1], M[0, q - 3], M[1, q - 2] = -1.0, -1.0, 1.0, 1.0
+    else:
+        M[0, 0], M[1, min(1, q - 1)] = 1.0, 1.0
+    d = rng.normal(size=2)
+    d = 0.789 * d / np.linalg.norm(d)
+    max_step = np.full(q, 0.01)
+    return StepConstraints(np.full(q, -0.05), np.full(q, 0.05), np.zeros((0, q)), np.zeros(0),
+                           max_step, distances=(DistanceLimit(M, d, 0.792),))
+
+
+def _command_times_us(ctrl: Any, p: int, q: int, n: int, warmup: int, seed: int,
+                      constrained: bool = False) -> np.ndarray:
     import time
 
     rng = np.random.default_rng([seed, p, q, 1])
     J = rng.normal(size=(p, q))
     S = 0.1 * rng.normal(size=(n + warmup, p))
     s_star = 0.1 * rng.normal(size=p)
+    kw = {"constraints": bench_constraints(q, rng)} if constrained else {}
     out = np.empty(n)
     clock = time.perf_counter
     for i in range(n + warmup):
         t0 = clock()
-        ctrl.command(S[i], s_star, J)
+        ctrl.command(S[i], s_star, J, **kw)
         dt = clock() - t0
         if i >= warmup:
             out[i - warmup] = dt * 1e6
@@ -168,6 +192,11 @@ class BenchLoopTask(Plugin):
                 rows.append({"kind": "controller", "label": label, "p": p, "q": q,
                              "median_us": float(np.median(t)),
                              "p90_us": float(np.percentile(t, 90))})
+                if getattr(ctrl, "accepts_constraints", False):  # with the backend's limits
+                    t = _command_times_us(ctrl, p, q, c.n_commands, c.warmup, seed, True)
+                    rows.append({"kind": "controller", "label": f"{label}_limits", "p": p,
+                                 "q": q, "median_us": float(np.median(t)),
+                                 "p90_us": float(np.percentile(t, 90))})
         for r in rows:
             tag = "update_us" if r["kind"] == "estimator" else "command_us"
             shape = f"{r['p']}x{r['q']}"
