@@ -112,7 +112,8 @@ class BenchCenterlineConfig:
     def validate(self) -> None:
         unknown = [d for d in self.difficulties if d not in DIFFICULTIES]
         if unknown:
-            raise ValueError(f"unknown difficulty {unknown}; allowed: {', '.join(DIFFICULTIES)}")
+            raise ValueError(f"difficulties: unknown difficulty {unknown}; allowed: "
+                             f"{', '.join(DIFFICULTIES)}")
         if self.n_frames < 1 or not self.extractors or not self.difficulties:
             raise ValueError("n_frames must be >= 1; extractors and difficulties non-empty")
         if self.n_points < 2 or self.real_n_points < 2:

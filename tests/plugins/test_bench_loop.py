@@ -51,10 +51,12 @@ def test_bench_loop_writes_its_tables(tmp_path):
     registry.create("task", "bench_loop", estimators=["r1"], controllers=["mpc"], n_updates=10,
                     n_commands=10, warmup=0, recovery=False).run(ctx)
     detail = json.loads(ctx.files["bench_loop.json"])
-    assert {r["label"] for r in detail["cost"]} == {"r1", "mpc"}
+    # the QP MPC keeps limits, so it is timed also with the dual-arm-like limits
+    assert {r["label"] for r in detail["cost"]} == {"r1", "mpc", "mpc_limits"}
     assert detail["skipped_estimators"] == [] and detail["recovery"] == []
     md = ctx.files["bench_loop.md"]
-    assert "| r1 |" in md and "| mpc |" in md and "recovery" not in md
+    assert "| r1 |" in md and "| mpc |" in md and "| mpc_limits |" in md
+    assert "recovery" not in md
 
 
 def test_bench_loop_config_errors_name_the_problem():
