@@ -7,5 +7,7 @@ mode: targets         # targets (random targets reached in small steps) | walk (
 step_m: 0.01
 step_rad: 0.05
 seed: null            # null: the run's seed
+walks: 64             # independent motions solved together (batched); 1: one long motion,
+                      # one solve at a time (a different sample; the datasets before batching)
 filename: dataset
 progress: true

@@ -67,6 +67,7 @@ from rodexp.interfaces import InfeasibleCommandError, SolverError
 __all__ = [
     "RodModel",
     "RodSolution",
+    "RodBatchSolution",
     "stiffness_profile",
     "check_reachable",
 ]
@@ -501,6 +502,13 @@ class RodModel:
                 if delta == 0.0 and dmax < 1e-4:
                     trial = theta + d  # Maratos effect near a minimum: take the full step
                     alpha = 1.0
+                elif delta == 0.0 and -slope <= 1e-11 * (1.0 + abs(phi0)) and (
+                    self._flat_step_ok(theta, d, mu_new, a0, a1, dx, dy, g, c, s)
+                ):
+                    # a nearly neutral mode (close to a bifurcation): the Newton step is long
+                    # but changes the energy by less than round-off, so the merit cannot
+                    # judge it; it is taken because it reduces the KKT residual
+                    trial = self._project(theta + d, dx, dy)
                 elif v is not None and escapes < 10:
                     escapes += 1
                     theta = self._project(
@@ -513,6 +521,17 @@ class RodModel:
         raise SolverError(
             f"rod equilibrium did not converge in {self.max_descent_iter} descent iterations"
         )
+
+    def _flat_step_ok(self, theta, d, mu_new, a0, a1, dx, dy, g, c, s) -> bool:
+        """True when the (projected) full Newton step ``d`` lowers the KKT residual (the
+        max-norm of grad E + A^T mu, least-squares multipliers) below its value at
+        ``theta``: the acceptance test where the energy's change is below round-off."""
+        trial = self._project(theta + d, dx, dy)
+        ct, st_, _, _ = self._residual(trial, a0, a1, dx, dy)
+        gt = self._grad(trial, ct, a0, a1)
+        res_t = self._kkt_res(gt, st_, ct, self._ls_multipliers(gt, ct, st_))
+        res_0 = self._kkt_res(g, s, c, self._ls_multipliers(g, c, s))
+        return bool(np.isfinite(res_t) and res_t < res_0)
 
     def _project(self, theta, dx, dy, iters: int = 3):
         """Min-norm Gauss-Newton projection of the angles back onto the end constraint."""
@@ -617,20 +636,22 @@ class RodModel:
             if res is not None and res[3]:
                 theta, mu, it, _ = res
                 return self._pack(theta, mu, p0, a0, a1, it, "newton", True)
-            # unstable or failed: go downhill from the previous shape (snap-through)
-            try:
-                theta, mu, it = self._descend(theta_init, a0, a1, dx, dy, None)
-                method = "descent"
-            except SolverError:
-                # stalled in the flat bottleneck past a fold: take the lowest-energy minimum
-                # found from fresh smooth guesses and from the previous shape
-                theta, mu, it = self._cold(a0, a1, dx, dy, extra=[theta_init])
-                method = "descent"
-            sol = self._pack(theta, mu, p0, a0, a1, it, method, True)
-            sol.info["jump_rad"] = float(np.max(np.abs(theta - theta_init)))
-            return sol
+            return self._warm_fallback(theta_init, p0, a0, a1, dx, dy)
         theta, mu, it = self._cold(a0, a1, dx, dy)
         return self._pack(theta, mu, p0, a0, a1, it, "cold", True)
+
+    def _warm_fallback(self, theta_init, p0, a0, a1, dx, dy) -> RodSolution:
+        """What a warm-started :meth:`solve` does when Newton fails or lands on an unstable
+        stationary point: go downhill from the previous shape (a snap-through)."""
+        try:
+            theta, mu, it = self._descend(theta_init, a0, a1, dx, dy, None)
+        except SolverError:
+            # stalled in the flat bottleneck past a fold: take the lowest-energy minimum
+            # found from fresh smooth guesses and from the previous shape
+            theta, mu, it = self._cold(a0, a1, dx, dy, extra=[theta_init])
+        sol = self._pack(theta, mu, p0, a0, a1, it, "descent", True)
+        sol.info["jump_rad"] = float(np.max(np.abs(theta - theta_init)))
+        return sol
 
     def _cold(self, a0, a1, dx, dy, extra=()):
         best = None
@@ -678,3 +699,315 @@ class RodModel:
             raise SolverError("Newton did not converge")
         theta, mu, _, stable = res
         return theta, mu, stable
+
+    # ------------------------------------------------------------------ batched solver
+    def solve_batch(
+        self, ends, theta_init, mu_init=None, max_ratio: float = 1.0
+    ) -> RodBatchSolution:
+        """Warm-started stable equilibria of ``B`` independent shapes at once.
+
+        ``ends``: (B, 2, 3) end poses ((x0, y0, a0), (x1, y1, a1)) per shape (metres,
+        radians); ``theta_init``: (B, n) previous solutions (each shape's own branch);
+        ``mu_init``: (B, 2) their multipliers (None: zeros).
+
+        Shape ``b`` gets what ``solve(ends[b], theta_init[b], mu_init[b], max_ratio)`` gives,
+        to solver tolerance: the same warm-started Newton iteration, run for all shapes
+        together (:meth:`_newton_batch`: one block-tridiagonal LAPACK factorisation for the
+        whole batch per iteration), the same stability test (KKT inertia), and for every
+        shape whose batched Newton fails or lands on an unstable stationary point the scalar
+        :meth:`solve` itself (its downhill fallback: snap-throughs, folds). Raises
+        InfeasibleCommandError naming the first shape whose ends are out of reach, as
+        :meth:`solve` would for it.
+        """
+        E = np.asarray(ends, dtype=float)
+        if E.ndim != 3 or E.shape[1:] != (2, 3):
+            raise ValueError(f"ends must have shape (B, 2, 3), got {E.shape}")
+        B = E.shape[0]
+        T0 = np.asarray(theta_init, dtype=float)
+        if T0.shape != (B, self.n):
+            raise ValueError(f"theta_init must have shape (B, n) = ({B}, {self.n}), got "
+                             f"{T0.shape}")
+        M0 = np.zeros((B, 2)) if mu_init is None else np.asarray(mu_init, dtype=float)
+        if M0.shape != (B, 2):
+            raise ValueError(f"mu_init must have shape (B, 2) = ({B}, 2), got {M0.shape}")
+        L = self.length_m
+        a0, a1 = E[:, 0, 2], E[:, 1, 2]
+        dx, dy = (E[:, 1, 0] - E[:, 0, 0]) / L, (E[:, 1, 1] - E[:, 0, 1]) / L
+        dist = np.hypot(dx, dy)
+        bad = ~np.isfinite(dist) | (dist * L > max_ratio * L) | (np.abs(dist - 1.0) < 1e-9)
+        if np.any(bad):
+            b = int(np.flatnonzero(bad)[0])
+            e = E[b]
+            try:
+                self.solve(((*e[0],), (*e[1],)), T0[b], M0[b], max_ratio)  # raises its error
+            except InfeasibleCommandError as exc:
+                raise InfeasibleCommandError(f"shape {b} of {B}: {exc}") from None
+            raise InfeasibleCommandError(f"shape {b} of {B}: rod ends {e.tolist()} are not "
+                                         "finite")
+        theta, mu, iters, ok = self._newton_batch(T0, M0, a0, a1, dx, dy)
+        method = np.full(B, "newton", dtype=object)
+        jump = np.zeros(B)
+        fallback = np.flatnonzero(~ok)
+        for b in fallback:
+            # the scalar solve's own fallback (its Newton step is the one that just failed)
+            sol = self._warm_fallback(T0[b], E[b, 0, :2], a0[b], a1[b], dx[b], dy[b])
+            theta[b], mu[b], iters[b] = sol.theta, sol.mu, sol.iterations
+            method[b] = sol.method
+            jump[b] = sol.info.get("jump_rad", 0.0)
+        pts = self.points_batch(theta, E[:, 0, :2])
+        return RodBatchSolution(
+            theta=theta, mu=mu, points=pts,
+            energy_J=self.energy_batch(theta, a0, a1) * self.energy_scale_J,
+            iterations=iters, method=method, fallback=~ok, jump_rad=jump,
+        )
+
+    def points_batch(self, theta: np.ndarray, p0: np.ndarray) -> np.ndarray:
+        """(B, N, 2) centerlines in metres from angles (B, n) and end-0 positions (B, 2)."""
+        B = theta.shape[0]
+        step = self.length_m * self.h
+        pts = np.empty((B, self.n_points, 2))
+        pts[:, 0] = p0
+        pts[:, 1:, 0] = p0[:, :1] + step * np.cumsum(np.cos(theta), axis=1)
+        pts[:, 1:, 1] = p0[:, 1:] + step * np.cumsum(np.sin(theta), axis=1)
+        return pts
+
+    def energy_batch(self, theta: np.ndarray, a0: np.ndarray, a1: np.ndarray) -> np.ndarray:
+        """(B,) dimensionless energies of angles (B, n), as :meth:`energy` per shape."""
+        diff = self._turning(theta, a0, a1)
+        e = 0.5 * np.einsum("j,bj,bj->b", self.w, diff, diff)
+        if self.gamma:
+            e += np.sin(theta) @ self.gw
+        return e
+
+    def _turning(self, theta, a0, a1):
+        """(B, n + 1) turning angles theta_{j+1} - theta_j with the clamped ends."""
+        diff = np.empty((theta.shape[0], self.n + 1))
+        diff[:, 0] = theta[:, 0] - a0
+        np.subtract(theta[:, 1:], theta[:, :-1], out=diff[:, 1:-1])
+        diff[:, -1] = a1 - theta[:, -1]
+        return diff
+
+    def _ko_blocks(self, k: int) -> np.ndarray:
+        """Off-diagonal of the block-diagonal tridiagonal matrix of k independent shapes
+        (each block's off-diagonal ``ko``, zero between blocks), length k n - 1."""
+        cache = getattr(self, "_ko_cache", None)
+        if cache is None or cache.size < k * self.n - 1:
+            cache = np.tile(np.append(self.ko, 0.0), max(k, 64))
+            self._ko_cache = cache
+        return cache[: k * self.n - 1]
+
+    def _newton_batch(self, theta, mu, a0, a1, dx, dy):
+        """Plain Newton (:meth:`_newton`) for B shapes at once.
+
+        The B tridiagonal Hessians form one block-diagonal tridiagonal matrix (zero coupling
+        between blocks), so one LAPACK ``dgtsv`` call (LU with partial pivoting) factorises
+        and solves all of them; pivoting never crosses a block boundary (the coupling there
+        is 0), so each block's factor and solution are its own. Every other operation is a
+        NumPy expression over the (B, n) arrays; shapes leave the active set as they
+        converge or fail. The convergence test, the step cap, the iterative refinement near
+        convergence and the stability test are those of :meth:`_newton`. Returns
+        ``(theta (B, n), mu (B, 2), iterations (B,), ok (B,))``: ``ok`` is True where Newton
+        converged to a stable equilibrium, the shapes for which :meth:`solve` returns
+        ``method="newton"``.
+        """
+        theta = np.array(theta, dtype=float)
+        mu = np.array(mu, dtype=float)
+        B, n = theta.shape
+        h = self.h
+        iters = np.zeros(B, dtype=int)
+        ok = np.zeros(B, dtype=bool)
+        near = np.zeros(B, dtype=bool)
+        dprev = np.full(B, np.inf)  # the previous step's max |d|
+        active = np.arange(B)
+        done = []
+        for it in range(1, self.max_newton_iter + 1):
+            if active.size == 0:
+                break
+            th, m = theta[active], mu[active]
+            k = active.size
+            c, s = np.cos(th), np.sin(th)
+            cx = h * c.sum(axis=1) - dx[active]
+            cy = h * s.sum(axis=1) - dy[active]
+            wd = self.w * self._turning(th, a0[active], a1[active])
+            g = wd[:, :-1] - wd[:, 1:]
+            if self.gamma:
+                g += self.gw * c
+            hd = self.kd - (m[:, :1] * h) * c - (m[:, 1:] * h) * s
+            if self.gamma:
+                hd -= self.gw * s
+            ax, ay = -h * s, h * c
+            rhs = np.empty((k * n, 3), order="F")
+            rhs[:, 0] = g.ravel()
+            rhs[:, 1] = ax.ravel()
+            rhs[:, 2] = ay.ravel()
+            U, X, good = self._block_solve(hd, rhs)
+            AXx = (ax[:, None, :] @ X)[:, 0]  # (k, 3): A H^-1 [g, A^T], first row
+            AXy = (ay[:, None, :] @ X)[:, 0]
+            s00, s01, s10, s11 = AXx[:, 1], AXx[:, 2], AXy[:, 1], AXy[:, 2]
+            with np.errstate(all="ignore"):
+                det = s00 * s11 - s01 * s10
+                r0, r1 = cx - AXx[:, 0], cy - AXy[:, 0]
+                m0 = (s11 * r0 - s01 * r1) / det
+                m1 = (s00 * r1 - s10 * r0) / det
+                d = -X[:, :, 0] - X[:, :, 1] * m0[:, None] - X[:, :, 2] * m1[:, None]
+            # a singular block (exact zero pivot, or a vanishing Schur complement) is a
+            # failed step for that shape, as in _kkt_step
+            good &= np.isfinite(det) & (np.abs(det) >= 1e-300)
+            refine = near[active] & good
+            if refine.any():
+                self._refine_batch(d, m0, m1, hd, ax, ay, g, cx, cy, X,
+                                   s00, s01, s10, s11, det, refine)
+            with np.errstate(invalid="ignore"):
+                dmax = np.abs(d).max(axis=1)
+            dmax[~good | ~np.isfinite(dmax)] = np.inf
+            near[active] |= dmax < 1e-5
+            fail = ~(dmax <= 1.0)
+            upd = ~fail
+            theta[active[upd]] += d[upd]
+            mu[active[upd], 0] = m0[upd]
+            mu[active[upd], 1] = m1[upd]
+            # converged: this step is below tol (as _newton), or quadratic convergence
+            # (the step shrank at least tenfold to below 1e-5) predicts the next one,
+            # |d_k|^3 / |d_{k-1}|^2, below tol / 10: that step is then not computed (it would
+            # move theta by less than the tolerance), which saves one iteration in four
+            with np.errstate(all="ignore"):
+                pred = dmax**3 / dprev[active] ** 2
+            quad = (dmax < 1e-5) & (dmax < 0.1 * dprev[active]) & (pred < 0.1 * self.tol)
+            conv = upd & ((dmax < self.tol) | quad)
+            dprev[active] = dmax
+            if conv.any():
+                # the stability test of the converged shapes (at the last linearisation, as
+                # in _newton) runs once for all of them after the loop
+                ci = np.flatnonzero(conv)
+                done.append((active[ci], hd[ci], U[ci],
+                             np.stack([s00[ci], s01[ci], s10[ci], s11[ci]], axis=1)))
+                iters[active[ci]] = it
+            active = active[~(fail | conv)]
+        if done:
+            idx, hd, U, S = (np.concatenate(x) for x in zip(*done, strict=True))
+            neg = self._neg_pivots_batch(hd, U)
+            pos = _pos_eigs_2x2_batch(S[:, 0], S[:, 1], S[:, 2], S[:, 3])
+            ok[idx] = (neg >= 0) & (pos >= 0) & (neg + pos == 2)
+        return theta, mu, iters, ok
+
+    def _block_solve(self, hd: np.ndarray, rhs: np.ndarray):
+        """Solve the k tridiagonal systems (hd[b], ko) X_b = rhs_b with one ``dgtsv`` call.
+
+        ``hd``: (k, n) diagonals; ``rhs``: (k n, m), block b in rows b n .. (b + 1) n - 1.
+        Returns ``(U (k, n), X (k, n, m), ok (k,))``: U the diagonal of each block's LU
+        factor (partial pivoting); ok False for a block that is exactly singular (its U
+        and X are NaN). ``dgtsv`` stops at an exact zero pivot, so such a block is taken
+        out and the others are solved again. A non-finite X (overflow) is left to the
+        caller's finiteness tests."""
+        k, n = hd.shape
+        m = rhs.shape[1]
+        ko = self._ko_blocks(k)
+        _, dd, _, x, info = _dgtsv(ko, hd.ravel(), ko, rhs)
+        if info <= 0:
+            return dd.reshape(k, n), x.reshape(k, n, m), np.ones(k, dtype=bool)
+        ok = np.ones(k, dtype=bool)
+        U = np.full((k, n), np.nan)
+        X = np.full((k, n, m), np.nan)
+        keep = np.arange(k)
+        blocks = rhs.reshape(k, n, m)
+        while info > 0:
+            ok[keep[(info - 1) // n]] = False
+            keep = np.delete(keep, (info - 1) // n)
+            if keep.size == 0:
+                break
+            ko = self._ko_blocks(keep.size)
+            _, dd, _, x, info = _dgtsv(ko, hd[keep].ravel(), ko,
+                                       np.asfortranarray(blocks[keep].reshape(-1, m)))
+        if keep.size:
+            U[keep] = dd.reshape(keep.size, n)
+            X[keep] = x.reshape(keep.size, n, m)
+        return U, X, ok
+
+    def _refine_batch(self, d, m0, m1, hd, ax, ay, g, cx, cy, X, s00, s01, s10, s11, det,
+                      which):
+        """Iterative refinement of the KKT steps of the shapes in ``which`` (in place), as
+        ``_kkt_step(..., refine=True)`` does for one shape."""
+        k, n = d.shape
+        tol1 = 1e-11 * (1.0 + np.abs(g).max(axis=1))
+        todo = which.copy()
+        for _ in range(3):
+            t = np.flatnonzero(todo)
+            if t.size == 0:
+                break
+            dt = d[t]
+            Hd = hd[t] * dt
+            Hd[:, :-1] += self.ko * dt[:, 1:]
+            Hd[:, 1:] += self.ko * dt[:, :-1]
+            axt, ayt = ax[t], ay[t]
+            res1 = -(g[t] + Hd + axt * m0[t, None] + ayt * m1[t, None])
+            e0 = -(cx[t] + np.einsum("kn,kn->k", axt, dt))
+            e1 = -(cy[t] + np.einsum("kn,kn->k", ayt, dt))
+            small = ((np.abs(res1).max(axis=1) <= tol1[t])
+                     & (np.maximum(np.abs(e0), np.abs(e1)) <= 1e-14))
+            todo[t[small]] = False
+            keep = ~small
+            t, res1, e0, e1 = t[keep], res1[keep], e0[keep], e1[keep]
+            if t.size == 0:
+                break
+            _, Y, fine = self._block_solve(hd[t], res1.reshape(-1, 1))
+            if not fine.all():
+                break  # as _kkt_step: a failed refinement solve keeps the step as it is
+            Y = Y[:, :, 0]
+            q0 = np.einsum("kn,kn->k", ax[t], Y) - e0
+            q1 = np.einsum("kn,kn->k", ay[t], Y) - e1
+            dm0 = (s11[t] * q0 - s01[t] * q1) / det[t]
+            dm1 = (s00[t] * q1 - s10[t] * q0) / det[t]
+            d[t] += Y - X[t, :, 1] * dm0[:, None] - X[t, :, 2] * dm1[:, None]
+            m0[t] += dm0
+            m1[t] += dm1
+
+    def _neg_pivots_batch(self, hd, U) -> np.ndarray:
+        """(k,) negative eigenvalues of each tridiagonal (hd[b], ko), -1 where singular:
+        :meth:`_neg_pivots` per shape.
+
+        ``U`` (k, n) is the diagonal of each block's LU factor with partial pivoting. Where
+        every row of a block has ``|U_ii| > |ko_i|``, LAPACK made no row interchange in it
+        (an interchange puts the off-diagonal element itself on the diagonal), so U is the
+        D of LDL^T and the count is read off its signs (Sylvester); the other blocks run
+        the LDL^T recurrence, vectorised over those blocks."""
+        k, n = hd.shape
+        nopiv = (np.abs(U[:, :-1]) > np.abs(self.ko)).all(axis=1)
+        out = np.where((U == 0.0).any(axis=1), -1, (U < 0.0).sum(axis=1))
+        rest = np.flatnonzero(~nopiv)
+        if rest.size:
+            D = hd[rest].T.copy()  # (n, r): row i becomes the i-th pivot of every block
+            e2 = self.ko * self.ko
+            with np.errstate(all="ignore"):
+                for i in range(1, n):
+                    np.subtract(D[i], e2[i - 1] / D[i - 1], out=D[i])
+            out[rest] = np.where((D == 0.0).any(axis=0), -1, (D < 0.0).sum(axis=0))
+        return out
+
+
+def _pos_eigs_2x2_batch(s00, s01, s10, s11) -> np.ndarray:
+    """:meth:`RodModel._pos_eigs_2x2` for arrays of 2 x 2 matrices (k,) each entry."""
+    det = s00 * s11 - 0.25 * (s01 + s10) ** 2
+    tr = s00 + s11
+    amb = np.abs(det) <= 1e-12 * (np.abs(s00) + np.abs(s11)) ** 2
+    out = np.where(det < 0, 1, np.where(tr > 0, 2, 0))
+    return np.where(amb, -1, out)
+
+
+@dataclass
+class RodBatchSolution:
+    """Equilibria of B shapes from :meth:`RodModel.solve_batch`.
+
+    ``theta`` (B, n), ``mu`` (B, 2) dimensionless; ``points`` (B, N, 2) metres; ``energy_J``
+    (B,); ``iterations`` (B,); ``method`` (B,) "newton" or the scalar fallback's method;
+    ``fallback`` (B,) True where the scalar solver was used; ``jump_rad`` (B,) the largest
+    angle change of a fallback solve (0 for Newton), as ``RodSolution.info["jump_rad"]``.
+    """
+
+    theta: np.ndarray
+    mu: np.ndarray
+    points: np.ndarray
+    energy_J: np.ndarray
+    iterations: np.ndarray
+    method: np.ndarray
+    fallback: np.ndarray
+    jump_rad: np.ndarray
