@@ -16,6 +16,14 @@
    ``sim_shape_error_m`` and ``paper_shape_error_m`` are the mean over steps of the mean
    point distance, ``*_max_m`` the largest point distance seen.
 
+5. Dataset generation (the ``generate`` task's motion, mode ``targets``):
+   ``generate_samples`` shapes in ``generate_walks`` walks with the batched solver
+   (``generate_s`` wall time, ``generate_cpu_s`` CPU time of this process,
+   ``generate_ms_per_shape``, ``generate_fallbacks``: shapes solved by the scalar fallback),
+   and ``generate_scalar_samples`` shapes of the single walk solved one at a time
+   (``generate_scalar_ms_per_shape``); ``generate_speedup`` is the ratio of the two per-shape
+   times. ``load_avg_1min`` is the machine's load when the benchmark ended.
+
 Timing numbers depend on the machine and its load; they are logged, not asserted.
 """
 
@@ -49,6 +57,9 @@ class BenchSimConfig:
     reference_factor: int = 8
     reference_steps: int = 60  # accuracy on the first steps of the path
     warmup_steps: int = 5  # untimed steps at the start of each replay
+    generate_samples: int = 40000  # shapes of the batched generate benchmark (0: skip)
+    generate_walks: int = 64
+    generate_scalar_samples: int = 2000  # the single walk, one solve at a time (0: skip)
 
     def validate(self) -> None:
         if self.n_steps < 1 or not self.n_points:
@@ -207,6 +218,8 @@ class BenchSimTask(Plugin):
         results["sim_shape_error_max_m"] = float(np.max(ours_errmax))
         results["reference_n_points"] = float(ref.n_points)
 
+        results.update(self._bench_generate(base.cfg, seed))
+
         detail = {
             "seed": seed,
             "per_n_points": {str(k): v for k, v in per_n.items()},
@@ -221,6 +234,37 @@ class BenchSimTask(Plugin):
         for n, v in per_n.items():
             ctx.log_metric("solve_ms_by_n", v["solve_ms"], step=int(n))
         return results
+
+
+    def _bench_generate(self, backend_cfg: Any, seed: int) -> dict[str, float]:
+        """Timings of dataset generation, batched and one shape at a time (docstring, 5)."""
+        import os
+
+        from rodexp.plugins.tasks.generate import generate_shapes, generate_shapes_batched
+
+        c = self.cfg
+        out: dict[str, float] = {}
+        if c.generate_samples > 0:
+            walks = min(c.generate_walks, c.generate_samples)
+            t0, p0 = time.perf_counter(), time.process_time()
+            *_, stats = generate_shapes_batched(SimBackend(backend_cfg), c.generate_samples,
+                                                seed, walks)
+            out["generate_s"] = time.perf_counter() - t0
+            out["generate_cpu_s"] = time.process_time() - p0
+            out["generate_ms_per_shape"] = out["generate_s"] / c.generate_samples * 1e3
+            out["generate_fallbacks"] = float(stats["fallbacks"])
+            out["generate_walks"] = float(walks)
+        if c.generate_scalar_samples > 0:
+            t0 = time.perf_counter()
+            generate_shapes(SimBackend(backend_cfg), c.generate_scalar_samples,
+                            np.random.default_rng(seed))
+            out["generate_scalar_ms_per_shape"] = (
+                (time.perf_counter() - t0) / c.generate_scalar_samples * 1e3)
+        if "generate_ms_per_shape" in out and "generate_scalar_ms_per_shape" in out:
+            out["generate_speedup"] = (out["generate_scalar_ms_per_shape"]
+                                       / out["generate_ms_per_shape"])
+        out["load_avg_1min"] = float(os.getloadavg()[0])
+        return out
 
 
 def _node_stiffness(backend: SimBackend) -> np.ndarray:

@@ -52,7 +52,8 @@ class FakeCtx:
 
 @pytest.mark.parametrize("mode,layout", [("targets", "paper_sim"), ("walk", "dual_arm")])
 def test_generate_writes_a_verified_dataset(tmp_path, mode, layout):
-    task = registry.create("task", "generate", n_samples=150, mode=mode, progress=False)
+    task = registry.create("task", "generate", n_samples=150, mode=mode, walks=1,
+                           progress=False)
     ctx = FakeCtx(tmp_path / "run", seed=7, layout=layout)
     out = task.run(ctx)
     assert out["n_samples"] == 150 and out["generate_s"] > 0
@@ -72,7 +73,8 @@ def test_generate_writes_a_verified_dataset(tmp_path, mode, layout):
     assert np.all(np.abs(np.diff(R, axis=0)) <= lim + 1e-9)
     # same seed, same data
     ctx2 = FakeCtx(tmp_path / "run2", seed=7, layout=layout)
-    registry.create("task", "generate", n_samples=150, mode=mode, progress=False).run(ctx2)
+    registry.create("task", "generate", n_samples=150, mode=mode, walks=1,
+                    progress=False).run(ctx2)
     assert load_dataset(tmp_path / "run2" / "dataset.npz")[2]["sha256"] == meta["sha256"]
 
 
@@ -119,12 +121,15 @@ def test_paper_fourier_solver_is_close_on_a_smooth_shape():
 def test_bench_sim_reports_all_metrics(tmp_path):
     task = registry.create(
         "task", "bench_sim", n_steps=25, n_points=[30, 60], paper_steps=4, reference_steps=4,
-        reference_factor=2, warmup_steps=2,
+        reference_factor=2, warmup_steps=2, generate_samples=640, generate_walks=16,
+        generate_scalar_samples=100,
     )
     ctx = FakeCtx(tmp_path, seed=3)
     out = task.run(ctx)
     for key in ("solve_ms", "solve_ms_N30", "solve_ms_N60", "solve_ms_N100", "paper_solve_ms",
-                "speedup", "paper_shape_error_m", "sim_shape_error_m", "scaling_exponent"):
+                "speedup", "paper_shape_error_m", "sim_shape_error_m", "scaling_exponent",
+                "generate_s", "generate_cpu_s", "generate_scalar_ms_per_shape",
+                "generate_speedup", "load_avg_1min"):
         assert key in out and math.isfinite(out[key]), key
     assert out["solve_ms"] == out["solve_ms_N100"]
     assert out["sim_shape_error_m"] < 1e-3 and out["paper_shape_error_m"] < 5e-3
