@@ -166,3 +166,23 @@ def test_generate_task_batched_dataset_and_the_single_walk(tmp_path):
     json.loads((tmp_path / "c" / "dataset.json").read_text())  # valid metadata
     with pytest.raises(ValueError, match="walks must be >= 1"):
         registry.create("task", "generate", walks=0)
+
+
+def test_descent_takes_a_newton_step_along_a_nearly_neutral_mode():
+    """These ends (met by a generate walk) have a minimum whose reduced Hessian has an
+    eigenvalue of about 1e-6: the Newton step there is long but lowers the energy by less
+    than round-off, so the merit function cannot accept it, and the downhill solver used to
+    stop with "line search failed" from every start. It now takes that step when it lowers
+    the KKT residual, and finds the stable equilibrium."""
+    from rodexp.plugins.backends.sim.rod import RodModel
+
+    rod = RodModel(0.8, 100)
+    ends = ((0.0, 0.0, 0.0), (0.13145343346990548, 0.4723780573312611, 0.0))
+    sol = rod.solve(ends)
+    eig = rod.reduced_hessian_eigs(sol.theta, sol.mu)
+    assert 0 < eig.min() < 1e-4  # stable, with a nearly neutral mode
+    a0, a1, dx, dy = rod._bc(ends)
+    c, s, cx, cy = rod._residual(sol.theta, a0, a1, dx, dy)
+    assert rod._kkt_res(rod._grad(sol.theta, c, a0, a1), s, c, sol.mu) < 1e-9
+    assert max(abs(cx), abs(cy)) < 1e-12
+    np.testing.assert_allclose(sol.points[-1], ends[1][:2], atol=1e-12)

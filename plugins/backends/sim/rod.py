@@ -52,6 +52,27 @@ the pivot signs of its LDL^T factorisation (Sylvester), so the check is O(N) as 
   previous shape) decides where the rod lands.
 * Each KKT solve is polished by iterative refinement: H alone can be nearly singular (loops,
   folds) while the KKT matrix is not.
+
+Many shapes at once
+-------------------
+``solve_batch(ends (B, 2, 3), theta_init (B, n), mu_init (B, 2))`` is the warm-started
+``solve`` for B independent shapes (B quasi-static paths, e.g. the walks of the ``generate``
+task): the Newton iteration runs for all of them together, the B tridiagonal Hessians being
+the blocks of one block-diagonal tridiagonal matrix that a single LAPACK ``dgtsv`` call
+factorises and solves (no coupling between blocks, so partial pivoting never mixes two
+shapes); the inertia test reads the LU pivots where LAPACK made no row interchange and runs
+the LDL^T recurrence, vectorised across shapes, where it did. A shape whose Newton step
+fails or lands on an unstable stationary point goes to the scalar solver's own fallback
+(downhill, snap-through), exactly as in ``solve``. One difference from ``_newton``: a shape
+also counts as converged when quadratic convergence predicts the next step below tol / 10
+(saving the last, sub-tolerance iteration), so the two agree to the solver tolerance, not
+bit for bit.
+
+Snap-throughs are sensitive to round-off: from a warm start that differs by 1e-14 rad, the
+descent past a fold can land on another stable branch (where the curvature along the escape
+direction vanishes, round-off picks the side). This holds for the scalar solver alone, so a
+long path after a snap-through is reproducible bit for bit only with the same arithmetic;
+every shape is a stable equilibrium of its ends either way.
 """
 
 from __future__ import annotations
