@@ -190,7 +190,8 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
 
     uri = tracking.tracking_uri(Path(ctx.output_root))
     if fit.model:
-        features, minfo = artifacts.load_model_ref(fit.model, ctx.cache_dir, uri)
+        # [issue 19, integrity] checks N and the features overrides, logs the model's config
+        features, minfo = artifacts.load_model_for_run(ctx, fit.model, uri)
         source = "file" if minfo["source"] == "path" else "run"
         info = {"features_source": source, "model_path": minfo["path"]}
         if minfo["run_id"]:
@@ -198,11 +199,14 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
         return features, info
     features = ctx.create("features")
     cls = type(features)
-    sha = artifacts.dataset_checksum(fit.dataset, ctx.cache_dir, uri) if fit.dataset else None
+    sha = artifacts.dataset_checksum(  # [issue 19] refuses a dataset of another N / units
+        fit.dataset, ctx.cache_dir, uri, expected=artifacts.expected_centerlines(ctx.cfg),
+    ) if fit.dataset else None
     key = _cache_key(ctx.cfg, fit, sha)
     cache = Path(ctx.cache_dir) / "features" / key
     meta_path = cache / "meta.json"
-    if meta_path.exists():
+    # [issue 19, integrity] a cache entry whose SHA256SUMS does not match is discarded, refitted
+    if meta_path.exists() and artifacts.verify_or_discard(cache):
         meta = json.loads(meta_path.read_text())
         return cls.load(cache / meta["model_file"]), {"features_source": "cache", "key": key}
     t0 = time.perf_counter()
@@ -226,6 +230,7 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
         json.dumps({"model_file": model_path.name, "key": key, "n": len(C),
                     "features": _plain_cfg(ctx.cfg.features), **data_meta})
     )
+    artifacts.write_checked(tmp)  # [issue 19, integrity] seal the entry before publishing
     _publish(tmp, cache)
     info = {"features_source": "fitted", "key": key, "gen_s": gen_s, "fit_s": fit_s}
     return features, info
@@ -278,21 +283,29 @@ def shape_library(ctx: Any, fit: FitSettings, features: Any, dof_scale: np.ndarr
         data = {"C": np.asarray(C, float), "R": np.asarray(R, float),
                 "segment": np.zeros(len(C), dtype=np.int64), "r_start": r_start}
     else:
+        # a folder sealed with a SHA256SUMS manifest (artifacts.write_checked): the features
+        # cache entry (fitted_features verified it just before), or a library of its own
         if fit.model:
-            key = _library_key(ctx.cfg, fit)
-            path = Path(ctx.cache_dir) / "library" / key / LIBRARY_FILE
+            folder = Path(ctx.cache_dir) / "library" / _library_key(ctx.cfg, fit)
         else:
-            key = _cache_key(ctx.cfg, fit, None)
-            path = Path(ctx.cache_dir) / "features" / key / LIBRARY_FILE
-        if path.is_file():
+            folder = Path(ctx.cache_dir) / "features" / _cache_key(ctx.cfg, fit, None)
+        path = folder / LIBRARY_FILE
+        if path.is_file() and (not fit.model or artifacts.verify_or_discard(folder, "library")):
             with np.load(path) as z:
                 data = {k: z[k] for k in ("C", "R", "segment", "r_start")}
         else:
             data = _random_motion_library(ctx, fit)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
-            np.savez(tmp, **data)
-            os.replace(tmp, path)
+            if fit.model:  # a folder of its own, written aside and renamed into place
+                folder.parent.mkdir(parents=True, exist_ok=True)
+                tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}-", dir=folder.parent))
+                np.savez(tmp / LIBRARY_FILE, **data)
+                artifacts.write_checked(tmp)
+                _publish(tmp, folder)
+            elif folder.is_dir():  # a features cache entry made before libraries were kept
+                tmp = folder / f".{LIBRARY_FILE}.{os.getpid()}.tmp.npz"
+                np.savez(tmp, **data)
+                os.replace(tmp, path)
+                artifacts.write_checked(folder)
     C = np.asarray(data["C"], dtype=float)
     S = np.asarray(features.encode(C.reshape(len(C), -1)), dtype=float)
     return ShapeLibrary(C=C, R=np.asarray(data["R"], float), S=S,
