@@ -20,5 +20,5 @@ settle_max_s: 0.5            # longest settling after a motion (simulated s)
 reset_settle_max_s: 2.0      # longest settling of the start shape at the first reset
 cfl: 0.8                     # time step / stability bound 2 / omega_max
 dt_s: 0.0                    # time step in s; 0 = from cfl
-snap_speed_ratio: 10.0       # snapped: peak speed in the rod > this x the grippers' speed
+snap_energy_ratio: 1.0       # snapped: one command dissipated > this x EI / L
 integrator: fused            # fused (compiled loop) | pyelastica (PyElastica's own stepper)

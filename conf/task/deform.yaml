@@ -31,6 +31,7 @@ fit:                          # how the features are fitted (cached under output
   max_angular_step_rad: 0.1
   model: ""                   # a saved features model: path, or the run id of a train_features run
   dataset: ""                 # fit on a generate dataset: path or run id; empty: random motions
+  backend: ""                 # record the fitting shapes on this backend (e.g. sim); empty: the run's
 diagnosis:                    # why a target failed (rodexp/diagnosis.py); simulation truth only here
   window: 10                  # the last steps looked at
   stall_u_rel: 0.05           # stalled: median |u_i| / max step below this, no limit active

@@ -42,6 +42,10 @@ class FitSettings:
     dataset: fit on this dataset from ``generate`` (a ``.npz`` path, ``runs:/<id>`` or a bare
     run id; every shape in it is used) instead of ``samples`` random-motion shapes. Empty:
     random motions.
+    backend: record the random-motion shapes (and the planner's library) on this backend
+    instead of the run's, with the run's backend parameters that it knows (layout, length,
+    stiffness, workspace, ...): ``backend=elastica task.fit.backend=sim`` fits on the sim
+    and servoes on the Cosserat rod, sharing the sim run's cached fit. Empty: the run's.
     """
 
     samples: int = 3000
@@ -50,6 +54,23 @@ class FitSettings:
     max_angular_step_rad: float = 0.1
     model: str = ""
     dataset: str = ""
+    backend: str = ""
+
+
+def fit_backend_node(cfg: Any, fit: FitSettings) -> dict[str, Any]:
+    """The backend config the random-motion fit runs on (:attr:`FitSettings.backend`): the
+    run's, or ``{"name": fit.backend}`` plus the run's parameters that backend's schema
+    accepts."""
+    import dataclasses
+
+    from rodexp import registry
+
+    node = _plain_cfg(cfg.backend)
+    if not fit.backend or fit.backend == node.get("name"):
+        return node
+    schema = registry.config_schema("backend", fit.backend)  # unknown name: did-you-mean
+    known = {f.name for f in dataclasses.fields(schema)} if schema is not None else set()
+    return {"name": fit.backend, **{k: v for k, v in node.items() if k in known}}
 
 
 def _plain_cfg(node: Any) -> Any:
@@ -129,7 +150,7 @@ def _cache_key(cfg: Any, fit: FitSettings, dataset_sha256: str | None = None) ->
 def _motion_payload(cfg: Any, fit: FitSettings) -> dict[str, Any]:
     """What determines the random-motion shapes of ``fit`` on this run's backend."""
     return {
-        "backend": _plain_cfg(cfg.backend),
+        "backend": fit_backend_node(cfg, fit),
         "centerline": _camera_extractor_cfg(cfg),
         "fit_samples": fit.samples,
         "fit_seed": fit.seed,
@@ -235,10 +256,12 @@ LIBRARY_FILE = "library.npz"
 
 
 def _random_motion_library(ctx: Any, fit: FitSettings) -> dict[str, np.ndarray]:
-    """The random-motion shapes of ``fit`` on this run's backend (extracted from frames with
-    a camera) with their poses: ``{"C": (n, N, 2), "R": (n, q), "segment": (n,),
-    "r_start": (q,)}``."""
-    backend = ctx.create("backend")
+    """The random-motion shapes of ``fit`` on this run's backend (or ``fit.backend``;
+    extracted from frames with a camera) with their poses: ``{"C": (n, N, 2), "R": (n, q),
+    "segment": (n,), "r_start": (q,)}``."""
+    from rodexp import registry
+
+    backend = registry.create_from_config("backend", fit_backend_node(ctx.cfg, fit))
     try:
         C, R, seg = random_motion_centerlines(
             backend, fit.samples, np.random.default_rng(fit.seed), fit.max_linear_step_m,

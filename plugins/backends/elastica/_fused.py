@@ -142,17 +142,32 @@ def max_speed(vel, omg, half_lengths):
 
 
 @numba.njit(cache=True)
+def kinetic_energy(vel, omg, mass, moi):
+    """Kinetic energy (J) of the interior nodes and of the elements' rotations (the end
+    nodes move with the grippers)."""
+    e = 0.0
+    for k in range(1, vel.shape[1] - 1):
+        e += 0.5 * mass[k] * (vel[0, k] ** 2 + vel[1, k] ** 2 + vel[2, k] ** 2)
+    for k in range(omg.shape[1]):
+        for i in range(3):
+            e += 0.5 * moi[i, i, k] * omg[i, k] ** 2
+    return e
+
+
+@numba.njit(cache=True)
 def run_steps(n_steps, dt, damp, gravity, k0, k1, t, t_begin, t_move, ends_a, ends_b,
               pos, vel, dirs, omg, acc, alpha, mass, inv_moi, moi, volume, lengths, tangents,
               radius, rest_lengths, rest_voronoi, dil, vdil, dil_rate, sigma, rest_sigma,
               shear, stress, forces, bend, rest_kappa, kappa, couple, torques, ext_f, ext_t,
               ghost_e, ghost_v, half_lengths):
     """``n_steps`` position-Verlet steps from time ``t``; returns (t, peak speed (m/s) over
-    the steps). ``damp`` = exp(-nu dt), ``gravity`` (m/s^2) along -y, ``k0``/``k1`` the
-    clamping hinges' stiffness (N m / rad); the gripper schedule runs on the local time
-    ``t - t_begin``. All arrays are the rod's, updated in place."""
+    the steps, energy the damper dissipated (J)). ``damp`` = exp(-nu dt), ``gravity``
+    (m/s^2) along -y, ``k0``/``k1`` the clamping hinges' stiffness (N m / rad); the gripper
+    schedule runs on the local time ``t - t_begin``. All arrays are the rod's, updated in place."""
     half = 0.5 * dt
     peak = 0.0
+    dissipated = 0.0
+    loss = 1.0 - damp * damp
     for _ in range(n_steps):
         overload_operator_kinematic_numba(half, pos, dirs, vel, omg)
         t += half
@@ -176,6 +191,7 @@ def run_steps(n_steps, dt, damp, gravity, k0, k1, t, t_begin, t_move, ends_a, en
                 omg[i, k] += dt * alpha[i, k]
         _plane_rates(vel, omg)
         _grip_rates(vel, ends_a, ends_b, t_move, t - t_begin)
+        dissipated += loss * kinetic_energy(vel, omg, mass, moi)
         for i in range(3):  # AnalyticalLinearDamper (uniform): after the constraints
             for k in range(vel.shape[1]):
                 vel[i, k] *= damp
@@ -191,7 +207,7 @@ def run_steps(n_steps, dt, damp, gravity, k0, k1, t, t_begin, t_move, ends_a, en
             for k in range(ext_t.shape[1]):
                 ext_t[i, k] = 0.0
         peak = max(peak, max_speed(vel, omg, half_lengths))
-    return t, peak
+    return t, peak, dissipated
 
 
 def as_float_array(x) -> np.ndarray:

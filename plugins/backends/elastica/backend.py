@@ -17,8 +17,10 @@ One command ``apply(u)`` (and ``move_to``):
    where its branch ends, by itself);
 2. **settling**: grippers at rest, the damped rod runs on until it is static: the largest
    speed in the rod (interior nodes, element rotations) divided by its decay rate (the
-   smaller of the straight rod's and the one observed over the last check interval) is below
-   ``settle_tol_m``: the motion still to come, for an exponential decay. At most
+   smaller of the damper's and the one observed over the last check interval) is below
+   ``settle_tol_m``: the motion still to come, for an exponential decay. The damper is
+   kept critical for the current motion's frequency (a soft shape would otherwise creep
+   overdamped; ``_settle``); that only shortens the way to the same static shape. At most
    ``settle_max_s`` (then ``info["settled"] = False``). ``settle_tol_m = 0`` always runs
    ``settle_max_s`` (a fixed time: ``settle_max_s = 0`` observes the rod still moving at the
    end of the motion, for dynamics).
@@ -26,8 +28,8 @@ One command ``apply(u)`` (and ``move_to``):
 Observation: the centerline in metres (``n_points`` points, equidistant in arc length of the
 rest state: the nodes themselves when ``n_elements = n_points - 1``, else a cubic spline of the
 nodes over their arc-length coordinate) and, with ``observation=image``, the sim camera's
-frame of it. ``info``: ``u_applied``, ``clamped``, ``snapped`` (the peak speed in the rod
-exceeded ``snap_speed_ratio`` times the grippers' speed: a snap-through), ``settled``,
+frame of it. ``info``: ``u_applied``, ``clamped``, ``snapped`` (the damper dissipated more than
+``snap_energy_ratio`` x EI / L: a snap-through), ``dissipated_J``, ``settled``,
 ``sim_time_s`` / ``settle_s`` (simulated), ``time_steps``, ``solve_ms`` (wall time),
 ``peak_speed_mps``, ``max_stretch``, ``energy_J``, ``end_distance_m``.
 
@@ -86,8 +88,10 @@ class ElasticaBackendConfig(SimBackendConfig):
     reset_settle_max_s: the longest settling of the start shape at reset.
     cfl: time step as a fraction of the stability bound 2 / omega_max (rod.py).
     dt_s: time step; 0 = from cfl.
-    snap_speed_ratio: a snap-through is flagged when the peak speed in the rod exceeds this
-    times the grippers' speed (linear speed, or angular speed x L).
+    snap_energy_ratio: a snap-through is flagged when one command dissipates more than this
+    times EI / L (the rod's energy scale): a snap releases elastic energy into motion that the
+    damper takes out (measured: 14 EI / L in the sim's arch case), a quasi-static step
+    dissipates a few thousandths of EI / L.
     integrator: "fused" (compiled loop around PyElastica's kernels) or "pyelastica"
     (PyElastica's own PositionVerlet stepping; slower, the reference).
     """
@@ -103,7 +107,7 @@ class ElasticaBackendConfig(SimBackendConfig):
     reset_settle_max_s: float = 2.0
     cfl: float = 0.8
     dt_s: float = 0.0
-    snap_speed_ratio: float = 10.0
+    snap_energy_ratio: float = 1.0
     integrator: str = "fused"
 
     def validate(self) -> None:
@@ -115,7 +119,7 @@ class ElasticaBackendConfig(SimBackendConfig):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("damping_ratio", "settle_tol_m", "settle_max_s", "reset_settle_max_s",
-                     "dt_s", "snap_speed_ratio"):
+                     "dt_s", "snap_energy_ratio"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.cfl > 1.0:
@@ -227,41 +231,65 @@ class ElasticaBackend(SimBackend):
         return CubicSpline(s, pts, axis=0)(np.linspace(0.0, 1.0, self.n_points))
 
     def _settle(self, rod: PlanarCosseratRod, max_s: float) -> dict:
-        """Run the damped rod with the grippers at rest until static (module docstring)."""
+        """Run the damped rod with the grippers at rest until static (module docstring).
+
+        Every half time constant: the largest speed v, and its decay rate over the last
+        interval lambda_obs = ln(v_prev / v) / interval. Static when
+        v / min(nu / 2, lambda_obs) < settle_tol_m (the motion still to come).
+
+        The damper: mass-proportional damping at a fixed nu overdamps a mode softer than
+        nu / 2, which then creeps at omega^2 / nu (a rod near a fold or in a loop has modes
+        down to omega_1 / 3). So at every check nu is set to critical for the frequency of
+        the current motion, nu = 2 damping_ratio omega_R, omega_R the Rayleigh quotient of
+        the velocity field (``PlanarCosseratRod.rayleigh_omega``; in a creep that is the
+        slowest mode), never above the nominal 2 damping_ratio omega_1 nor below 1/50 of it.
+        Damping only sets how fast the rod gets to its static shape, not which shape it is.
+        With ``settle_tol_m = 0`` the rod runs exactly ``max_s`` at the nominal damping
+        (dynamics)."""
         c = self.cfg
         p = self.params
         rod.hold()
-        lam_nom = max(p.decay_rate, 1e-9)
-        chunk = max(1, int(round(0.5 / lam_nom / p.dt)))  # check every half time constant
+        tol = c.settle_tol_m
+        nu_nom = p.damping_nu
+        nu = rod.nu = nu_nom
         t0 = rod.t
         v_prev = math.inf
         settled = False
         steps = 0
         while not settled and rod.t - t0 < max_s - 0.5 * p.dt:
+            lam = max(0.5 * nu, 1e-9)
+            chunk = max(1, int(round(0.5 / lam / p.dt)))
             n = min(chunk, max(1, int(math.ceil((max_s - (rod.t - t0)) / p.dt - 1e-9))))
             rod.step(n)
             steps += n
             v = rod.speed()
             if not np.isfinite(v):
+                rod.nu = nu_nom
                 raise SolverError(
                     f"the Cosserat rod diverged (speed {v}) with dt = {p.dt:.3g} s; lower "
                     f"backend.cfl or backend.dt_s")
-            if c.settle_tol_m > 0:
+            if tol > 0:
                 if v == 0.0:
                     settled = True
-                elif v < v_prev < math.inf:
+                    break
+                if v < v_prev < math.inf:
                     lam_obs = math.log(v_prev / v) / (n * p.dt)
-                    settled = v / min(lam_nom, lam_obs) < c.settle_tol_m
+                    settled = v / min(lam, lam_obs) < tol
+                w = rod.rayleigh_omega()
+                if np.isfinite(w) and nu_nom > 0:
+                    nu = rod.nu = float(np.clip(2.0 * c.damping_ratio * w, nu_nom / 50, nu_nom))
             v_prev = v
-        return {"settle_s": rod.t - t0, "settled": bool(settled or c.settle_tol_m == 0),
-                "settle_steps": steps, "final_speed_mps": float(v_prev)}
+        rod.nu = nu_nom
+        return {"settle_s": rod.t - t0, "settled": bool(settled or tol == 0),
+                "settle_steps": steps, "final_speed_mps": float(v_prev),
+                "settle_nu": float(nu)}
 
     def _move(self, rod: PlanarCosseratRod, ends_to: np.ndarray, n_sub: int,
               settle_max_s: float) -> dict:
         """Grippers to ``ends_to`` over ``n_sub`` control periods, then settle."""
         c = self.cfg
         p = self.params
-        ends_from = rod.ends_b.copy()
+        diss0 = rod.dissipated_J
         duration = n_sub * c.control_period_s
         rod.set_motion(ends_to, duration)
         n_steps = int(math.ceil(duration / p.dt - 1e-9))
@@ -272,12 +300,15 @@ class ElasticaBackend(SimBackend):
                 "lower backend.cfl or backend.dt_s")
         info = self._settle(rod, settle_max_s)
         rod.replanarise()
-        d = np.abs(np.asarray(ends_to) - ends_from)
-        grip_speed = max(float(np.max(np.hypot(d[:, 0], d[:, 1]))),
-                         float(np.max(d[:, 2])) * p.length_m) / max(duration, 1e-300)
-        info.update(motion_steps=n_steps, peak_speed_mps=peak, gripper_speed_mps=grip_speed,
-                    snapped=bool(grip_speed > 0 and peak > c.snap_speed_ratio * grip_speed))
+        dissipated = rod.dissipated_J - diss0
+        info.update(motion_steps=n_steps, peak_speed_mps=peak, dissipated_J=dissipated,
+                    snapped=bool(dissipated > c.snap_energy_ratio * self.energy_scale_J))
         return info
+
+    @property
+    def energy_scale_J(self) -> float:
+        """EI / L, the rod's energy scale (J)."""
+        return self.params.ei_mean / self.params.length_m
 
     def _state_now(self, rod: PlanarCosseratRod) -> _State:
         return _State(points=self._observed_points(rod), energy_J=rod.energy_J(),

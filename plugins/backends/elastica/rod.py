@@ -36,11 +36,13 @@ shape at 49 elements and 0.63 % at 99 (first order in dx), against 0.1 % with th
 
 Damping and time step
 ---------------------
-Damping is PyElastica's ``AnalyticalLinearDamper`` with a uniform constant
-``nu = 2 damping_ratio omega_1`` (mass-proportional, exact exponential, so it imposes no
-step limit), ``omega_1 = 22.37 / L^2 sqrt(EI / rho A)`` the first bending mode of the
-straight clamped-clamped rod: ``damping_ratio = 1`` damps that mode critically and every mode
-decays at least at rate ``lambda = min(nu / 2, omega_1^2 / (nu / 2))``.
+Damping is PyElastica's ``AnalyticalLinearDamper`` (its uniform protocol, with an adjustable
+constant) ``nu = 2 damping_ratio omega_1`` (mass-proportional, exact exponential, so it
+imposes no step limit), ``omega_1 = 22.37 / L^2 sqrt(EI / rho A)`` the first bending mode of
+the straight clamped-clamped rod: ``damping_ratio = 1`` damps that mode critically and every
+mode of frequency omega >= nu / 2 decays at rate nu / 2. A softer mode (a rod near a fold or
+in a loop: measured down to omega_1 / 6) is overdamped and creeps at ``omega^2 / nu``;
+the backend's settling lowers ``nu`` to critical for it when it sees that (``backend.py``).
 
 The explicit position-Verlet step is stable for ``dt < 2 / omega_max``. ``omega_max`` is
 bounded above by the Gershgorin bound of the mass-normalised stiffness, summed over the
@@ -196,6 +198,8 @@ class PlanarCosseratRod:
         self.t_begin = 0.0
         self.t_move = 0.0
         self.n_steps_total = 0
+        self.dissipated_J = 0.0  # energy the damper took out, accumulated over all steps
+        self.nu = params.damping_nu  # the damping constant in use (1/s; settling may lower it)
         self._sim = None
         self._stepper = None
         if integrator == "pyelastica":
@@ -291,9 +295,16 @@ class PlanarCosseratRod:
             sim.add_forcing_to(self.rod).using(
                 ea.GravityForces, acc_gravity=np.array([0.0, -p.gravity_mps2, 0.0]))
         sim.add_forcing_to(self.rod).using(_ClampCouples)
-        if p.damping_nu > 0:
-            sim.dampen(self.rod).using(ea.AnalyticalLinearDamper,
-                                       uniform_damping_constant=p.damping_nu, time_step=p.dt)
+        class _UniformDamper(ea.DamperBase):
+            """PyElastica's AnalyticalLinearDamper (uniform protocol: v, w *= exp(-nu dt)),
+            reading the rod's current ``nu``."""
+
+            def dampen_rates(self, system, time):
+                f = math.exp(-owner.nu * owner.params.dt)
+                system.velocity_collection *= f
+                system.omega_collection *= f
+
+        sim.dampen(self.rod).using(_UniformDamper)
         sim.finalize()
         self._sim = sim
         self._stepper = PositionVerlet()
@@ -320,9 +331,9 @@ class PlanarCosseratRod:
         dt = p.dt
         if self.integrator == "fused":
             r = self.rod
-            damp = math.exp(-p.damping_nu * dt)
+            damp = math.exp(-self.nu * dt)
             k0, k1 = p.clamp_stiffness
-            self.t, peak = self._fused.run_steps(
+            self.t, peak, diss = self._fused.run_steps(
                 int(n_steps), dt, damp, float(p.gravity_mps2), k0, k1, self.t, self.t_begin,
                 self.t_move, self.ends_a, self.ends_b, r.position_collection,
                 r.velocity_collection, r.director_collection, r.omega_collection,
@@ -336,18 +347,63 @@ class PlanarCosseratRod:
                 self._half_lengths,
             )
         else:
-            from ._fused import max_speed
+            from ._fused import kinetic_energy, max_speed
 
-            peak = 0.0
+            peak, diss = 0.0, 0.0
+            gain = math.exp(2.0 * self.nu * dt) - 1.0  # K before damping = K e^{2 nu dt}
             t = np.float64(self.t)
+            r = self.rod
             for _ in range(int(n_steps)):
                 t = self._stepper.step(self._sim, t, np.float64(dt))
-                r = self.rod
                 peak = max(peak, max_speed(r.velocity_collection, r.omega_collection,
                                            self._half_lengths))
+                diss += gain * kinetic_energy(r.velocity_collection, r.omega_collection,
+                                              r.mass, r.mass_second_moment_of_inertia)
             self.t = float(t)
         self.n_steps_total += int(n_steps)
+        self.dissipated_J += float(diss)
         return float(peak)
+
+    def rayleigh_omega(self, eps: float = 1e-7) -> float:
+        """Rayleigh-quotient frequency (rad/s) of the current velocity field (v, w):
+        omega^2 = (v . K v) / (v . M v), with K v from the change of the internal forces
+        along a small step ``eps`` (s) of the motion. In a slow creep the velocity field is
+        the slowest mode, so this is its frequency; in general an average, >= the slowest."""
+        from ._fused import kinetic_energy
+
+        r = self.rod
+        mass, moi = r.mass, r.mass_second_moment_of_inertia
+        ke = kinetic_energy(r.velocity_collection, r.omega_collection, mass, moi)
+        if not ke > 0:
+            return math.nan
+        snap = self.snapshot()
+        vel, omg = r.velocity_collection.copy(), r.omega_collection.copy()
+        vel[:, 0] = vel[:, -1] = 0.0  # the grippers hold the end nodes
+
+        def accelerations():
+            r.compute_internal_forces_and_torques(np.float64(self.t))
+            f = r.internal_forces.copy()
+            tau = r.internal_torques.copy()
+            k0, k1 = self.params.clamp_stiffness
+            from ._fused import clamp_misfit
+
+            m0, m1 = clamp_misfit(r.director_collection, self.ends_b, self.ends_b, 0.0, 0.0)
+            tau[0, 0] += k0 * m0
+            tau[0, -1] += k1 * m1
+            return f, tau
+
+        f0, tau0 = accelerations()
+        from elastica.rod.data_structures import overload_operator_kinematic_numba
+
+        overload_operator_kinematic_numba(eps, r.position_collection, r.director_collection,
+                                          vel, omg)
+        f1, tau1 = accelerations()
+        self.restore(snap)
+        r.velocity_collection[...] = snap.vel
+        r.omega_collection[...] = snap.omg
+        # -(df . v) / eps = v . K v (per unit eps); torques pair with w (material frame)
+        vkv = -(np.sum((f1 - f0)[:, 1:-1] * vel[:, 1:-1]) + np.sum((tau1 - tau0) * omg)) / eps
+        return math.sqrt(max(vkv, 0.0) / (2.0 * ke))
 
     def speed(self) -> float:
         """Largest speed in the rod now (interior nodes, element rotations), m/s."""
