@@ -15,7 +15,7 @@ shear_ratio: 0.32142857      # GA / EA (27/84: PyElastica's default, Poisson's r
 rotary_inertia: grid         # grid (no effect on static shapes, longer time step) | section
 damping_ratio: 1.0           # x critical damping of the first clamped-clamped bending mode
 control_period_s: 0.02       # simulated time of one maximal gripper step (max_step_m / _rad)
-settle_tol_m: 1.0e-7         # static when the motion still to come is below this; 0: fixed time
+settle_tol_m: 1.0e-6         # static when the motion still to come is below this (1 um); 0: fixed time
 settle_max_s: 0.5            # longest settling after a motion (simulated s)
 reset_settle_max_s: 2.0      # longest settling of the start shape at the first reset
 cfl: 0.8                     # time step / stability bound 2 / omega_max

@@ -19,9 +19,6 @@ defaults:
 
 backend:
   layout: paper_sim
-  # static to 10 um (1/300 of the servo's tolerance, 0.4 % of L; a pixel is ~3 mm here)
-  # instead of the default 0.1 um: about 40 % fewer time steps per control period
-  settle_tol_m: 1.0e-5
 features:
   p: 4
 task:

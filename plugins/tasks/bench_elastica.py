@@ -146,6 +146,7 @@ class BenchElasticaTask(Plugin):
             per_n[n] = self._replay(dataclasses.replace(base, n_elements=int(n)), U, seed)
             results[f"step_ms_N{n}"] = per_n[n]["step_ms"]
             results[f"time_steps_N{n}"] = per_n[n]["time_steps"]
+            results[f"dt_s_N{n}"] = per_n[n]["dt_s"]
             ctx.log_metric("step_ms_by_n", per_n[n]["step_ms"], step=int(n))
         per_tol: dict[float, dict] = {}
         for i, tol in enumerate(c.settle_tols_m):

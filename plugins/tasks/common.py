@@ -46,6 +46,7 @@ class FitSettings:
     instead of the run's, with the run's backend parameters that it knows (layout, length,
     stiffness, workspace, ...): ``backend=elastica task.fit.backend=sim`` fits on the sim
     and servoes on the Cosserat rod, sharing the sim run's cached fit. Empty: the run's.
+    (``dataset`` shapes come from their own recording; ``backend`` does not apply to them.)
     """
 
     samples: int = 3000

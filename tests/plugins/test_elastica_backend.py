@@ -152,6 +152,18 @@ def test_settle_tolerance_bounds_the_distance_to_static():
     assert info["final_speed_mps"] > 0
 
 
+def test_settled_shape_does_not_depend_on_the_gripper_speed():
+    """The observation is static: a command carried out in 20 ms or in 100 ms of simulated
+    time settles to the same shape (to a few settle tolerances)."""
+    u = np.array([0.006, 0.009])
+    out = []
+    for period in (0.02, 0.1):
+        b = ElasticaBackend(n_elements=24, control_period_s=period, settle_tol_m=1e-8)
+        b.reset()
+        out.append(b.apply(u).centerline)
+    assert np.abs(out[0] - out[1]).max() < 1e-6
+
+
 def test_infeasible_commands_as_in_sim(ela):
     ela.reset()
     before = ela.state()
@@ -179,6 +191,9 @@ def test_move_to_and_equilibrium():
     obs = b.move_to(np.array([0.3, 0.5]))
     np.testing.assert_allclose(obs.r, [0.3, 0.5], atol=1e-15)
     assert obs.info["substeps"] == 10 and obs.info["reached"] and obs.info["settled"]
+    # ten periods of motion dissipate more than one, but no period snaps
+    assert not obs.info["snapped"]
+    assert obs.info["max_period_dissipated_J"] < 0.1 * b.energy_scale_J
     before = b.state()
     c_here = b.equilibrium(b.ends_from_r(b.r))
     np.testing.assert_allclose(c_here, obs.centerline, atol=1e-5)
@@ -245,5 +260,5 @@ def test_snap_through_is_flagged_and_releases_energy():
     assert 0.8 < after.r[0] < 1.4
     assert after.centerline[:, 1].mean() < -0.05
     assert after.info["energy_J"] < before.info["energy_J"]
-    assert after.info["dissipated_J"] > 5 * b.energy_scale_J
+    assert after.info["max_period_dissipated_J"] > 5 * b.energy_scale_J
     assert before.info["dissipated_J"] < 0.1 * b.energy_scale_J

@@ -28,8 +28,8 @@ One command ``apply(u)`` (and ``move_to``):
 Observation: the centerline in metres (``n_points`` points, equidistant in arc length of the
 rest state: the nodes themselves when ``n_elements = n_points - 1``, else a cubic spline of the
 nodes over their arc-length coordinate) and, with ``observation=image``, the sim camera's
-frame of it. ``info``: ``u_applied``, ``clamped``, ``snapped`` (the damper dissipated more than
-``snap_energy_ratio`` x EI / L: a snap-through), ``dissipated_J``, ``settled``,
+frame of it. ``info``: ``u_applied``, ``clamped``, ``snapped`` (one control period dissipated
+more than ``snap_energy_ratio`` x EI / L: a snap-through), ``dissipated_J``, ``settled``,
 ``sim_time_s`` / ``settle_s`` (simulated), ``time_steps``, ``solve_ms`` (wall time),
 ``peak_speed_mps``, ``max_stretch``, ``energy_J``, ``end_distance_m``.
 
@@ -39,6 +39,11 @@ state is cached, so later resets only copy it. ``equilibrium(ends)``: the settle
 end poses ``ends``, reached from the current state (or the last query) by the same motion and
 settling, without changing the state; from the sim's shape for those ends when no state is
 within 20 maximal steps.
+
+``control_period_s`` (20 ms) is simulated time, shorter than a real robot's period (the
+UR5 cell's is 1 s): the rod's first bending period is 40 ms, so 20 ms per centimetre is
+still slow for the rod, and the settled shape does not depend on it away from snaps
+(tested against 100 ms); longer periods cost proportionally more time steps.
 
 Simulated time is not wall time: one control period costs
 ``(control_period_s x substeps + settle_s) / dt`` time steps; ``bench_elastica`` logs the cost.
@@ -88,10 +93,11 @@ class ElasticaBackendConfig(SimBackendConfig):
     reset_settle_max_s: the longest settling of the start shape at reset.
     cfl: time step as a fraction of the stability bound 2 / omega_max (rod.py).
     dt_s: time step; 0 = from cfl.
-    snap_energy_ratio: a snap-through is flagged when one command dissipates more than this
-    times EI / L (the rod's energy scale): a snap releases elastic energy into motion that the
-    damper takes out (measured: 14 EI / L in the sim's arch case), a quasi-static step
-    dissipates a few thousandths of EI / L.
+    snap_energy_ratio: a snap-through is flagged when one control period (with the settling
+    after the last) dissipates more than this times EI / L (the rod's energy scale): a snap
+    releases elastic energy into motion that the damper takes out (measured: 15 EI / L in
+    the sim's arch case), a quasi-static period there 0.004 to 0.05 EI / L (the most just
+    before the fold).
     integrator: "fused" (compiled loop around PyElastica's kernels) or "pyelastica"
     (PyElastica's own PositionVerlet stepping; slower, the reference).
     """
@@ -102,7 +108,7 @@ class ElasticaBackendConfig(SimBackendConfig):
     rotary_inertia: str = "grid"
     damping_ratio: float = 1.0
     control_period_s: float = 0.02
-    settle_tol_m: float = 1.0e-7
+    settle_tol_m: float = 1.0e-6
     settle_max_s: float = 0.5
     reset_settle_max_s: float = 2.0
     cfl: float = 0.8
@@ -293,16 +299,26 @@ class ElasticaBackend(SimBackend):
         duration = n_sub * c.control_period_s
         rod.set_motion(ends_to, duration)
         n_steps = int(math.ceil(duration / p.dt - 1e-9))
-        peak = rod.step(n_steps)
+        # period by period: a snap shows as one period that dissipates far more than the rest
+        peak, per_period, done = 0.0, [], 0
+        for k in range(1, n_sub + 1):
+            n = n_steps - done if k == n_sub else int(round(k * n_steps / n_sub)) - done
+            d0 = rod.dissipated_J
+            peak = max(peak, rod.step(n))
+            per_period.append(rod.dissipated_J - d0)
+            done += n
         if not np.isfinite(peak) or not np.all(np.isfinite(rod.rod.position_collection)):
             raise SolverError(
                 f"the Cosserat rod diverged during a gripper motion with dt = {p.dt:.3g} s; "
                 "lower backend.cfl or backend.dt_s")
+        d0 = rod.dissipated_J
         info = self._settle(rod, settle_max_s)
+        per_period[-1] += rod.dissipated_J - d0  # a snap at the end of the motion settles
         rod.replanarise()
-        dissipated = rod.dissipated_J - diss0
-        info.update(motion_steps=n_steps, peak_speed_mps=peak, dissipated_J=dissipated,
-                    snapped=bool(dissipated > c.snap_energy_ratio * self.energy_scale_J))
+        worst = max(per_period)
+        info.update(motion_steps=n_steps, peak_speed_mps=peak,
+                    dissipated_J=rod.dissipated_J - diss0, max_period_dissipated_J=worst,
+                    snapped=bool(worst > c.snap_energy_ratio * self.energy_scale_J))
         return info
 
     @property
