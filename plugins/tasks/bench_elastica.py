@@ -68,9 +68,14 @@ def critical_dt(make_backend, u: np.ndarray, dt_used: float, steps: int = 3000,
     and the step is unstable when the speed in the rod passes ``blowup_speed_mps`` (or
     becomes non-finite) within ``steps`` steps."""
 
+    from rodexp.interfaces import SolverError
+
     def stable(dt: float) -> bool:
         b = make_backend(dt)
-        b.reset()
+        try:
+            b.reset()
+        except SolverError:  # diverged while settling the start shape
+            return False
         rod = b.cosserat_
         rod.nu = 0.0
         ends = b.ends_from_r(b.r + u)
@@ -245,6 +250,10 @@ class BenchElasticaTask(Plugin):
                   "| stretch_ratio EA L^2/EI | shear_ratio GA/EA | deviation / L | max stretch |"
                   " max shear |", "|---|---|---|---|---|"]
         for r in stretch:
+            if r.get("diverged"):
+                lines.append(f"| {r['stretch_ratio']:g} | {r['shear_ratio']:.4g} | diverged | "
+                             "- | - |")
+                continue
             lines.append(f"| {r['stretch_ratio']:g} | {r['shear_ratio']:.4g} | "
                          f"{r['dev_rel']:.2e} | {r['max_stretch']:.2e} | {r['max_shear']:.2e} |")
         return "\n".join(lines) + "\n"

@@ -60,6 +60,21 @@ def test_all_closed_form_cases_within_1_percent(case):
     assert d["max_err_rel"] < 0.01, d
 
 
+def test_a_diverging_rod_raises_and_is_reported():
+    """A rod very soft in stretch and shear (stretch_ratio 1e3, GA = 0.32 EA) loses stability
+    at 50 elements in the buckled case: a SolverError naming the parameters, and a row marked
+    diverged in the stretch table (not a silent nonsense shape)."""
+    from rodexp import registry
+    from rodexp.interfaces import SolverError
+    from rodexp.plugins.backends.elastica.xval import case_backend_params
+
+    kw = case_backend_params(Case("buckling", 0.7))
+    with pytest.raises(SolverError, match="diverged.*stretch_ratio 1000"):
+        registry.create("backend", "elastica", **kw, stretch_ratio=1e3, n_elements=50).reset()
+    (row,) = stretch_rows(Case("buckling", 0.7), (1e3,), (27 / 84,), n_elements=50)
+    assert row["diverged"] and math.isnan(row["dev_rel"])
+
+
 @pytest.mark.slow
 def test_stretch_moves_the_shape_in_proportion():
     """Stretch makes the difference: against the sim, the buckled shape moves by about

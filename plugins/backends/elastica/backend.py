@@ -67,6 +67,7 @@ from .rod import CosseratParams, PlanarCosseratRod, RodSnapshot
 __all__ = ["ElasticaBackend", "ElasticaBackendConfig"]
 
 EQ_WARM_STEPS = 20.0  # equilibrium(): warm start from a state within this many maximal steps
+MAX_STRAIN = 3.0  # an element stretched or sheared by 300 %: the simulation diverged
 
 
 @dataclass
@@ -269,11 +270,17 @@ class ElasticaBackend(SimBackend):
             rod.step(n)
             steps += n
             v = rod.speed()
-            if not np.isfinite(v):
+            strain = rod.strain_stats()
+            worst = max(strain["max_stretch"], strain["max_shear"])
+            if not np.isfinite(v) or not worst < MAX_STRAIN:
                 rod.nu = nu_nom
                 raise SolverError(
-                    f"the Cosserat rod diverged (speed {v}) with dt = {p.dt:.3g} s; lower "
-                    f"backend.cfl or backend.dt_s")
+                    f"the Cosserat rod diverged (speed {v:.3g} m/s, strain {worst:.3g}) with "
+                    f"dt = {p.dt:.3g} s, stretch_ratio {c.stretch_ratio:g}, shear_ratio "
+                    f"{c.shear_ratio:g}, {self.n_elements} elements: lower backend.cfl; a rod "
+                    "this soft in stretch and shear can also lose stability at fine resolution "
+                    "(measured: stretch_ratio 1e3 with shear_ratio 0.32 at 50 elements; fine at "
+                    "24 or with shear_ratio 0.032)")
             if tol > 0:
                 if v == 0.0:
                     settled = True

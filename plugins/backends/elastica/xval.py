@@ -87,8 +87,9 @@ def stretch_rows(case: Case, stretch_ratios=(1e3, 1e4, 1e5, 1e6), shear_ratios=(
                  length_m: float = 0.8, n_points: int = 101, **params: Any) -> list[dict]:
     """What stretch and shear change: the elastica shape at each (stretch_ratio,
     shear_ratio) against the sim's inextensible one, ``dev_rel`` = largest point distance / L,
-    with its error against the closed form and the largest strain."""
+    and the largest strains; ``diverged`` says why a rod that did not settle failed."""
     from rodexp import registry
+    from rodexp.interfaces import SolverError
 
     kw = case_backend_params(case, length_m, n_points)
     c_sim = np.asarray(registry.create("backend", "sim", **kw).reset().centerline)
@@ -97,10 +98,17 @@ def stretch_rows(case: Case, stretch_ratios=(1e3, 1e4, 1e5, 1e6), shear_ratios=(
         for G in shear_ratios:
             b = registry.create("backend", "elastica", **kw, stretch_ratio=S, shear_ratio=G,
                                 **params)
-            c = np.asarray(b.reset().centerline)
-            st = b.cosserat_.strain_stats()
-            rows.append({"case": case.label, "stretch_ratio": S, "shear_ratio": G,
-                         "dev_rel": float(np.linalg.norm(c - c_sim, axis=1).max() / length_m),
-                         "max_stretch": st["max_stretch"], "max_shear": st["max_shear"]})
+            row = {"case": case.label, "stretch_ratio": S, "shear_ratio": G}
+            try:
+                c = np.asarray(b.reset().centerline)
+            except SolverError as exc:  # reported, not hidden: the rod did not settle
+                row.update(dev_rel=math.nan, max_stretch=math.nan, max_shear=math.nan,
+                           diverged=str(exc).split(":")[0])
+            else:
+                st = b.cosserat_.strain_stats()
+                row.update(dev_rel=float(np.linalg.norm(c - c_sim, axis=1).max() / length_m),
+                           max_stretch=st["max_stretch"], max_shear=st["max_shear"],
+                           diverged="")
+            rows.append(row)
             b.close()
     return rows
