@@ -22,12 +22,34 @@ clamped end, and a linear output neither saturates at the extremes of the traini
 forbids shapes slightly outside it, as a sigmoid output on (0, 1)-scaled targets would. See
 :mod:`rodexp.plugins.features.normalize`.
 
-Training: MSE on normalised coordinates, Adam (``lr`` 1e-3), mini-batches of ``batch_size``
-500 (the paper's), at most ``max_epochs`` epochs, early stopping when the loss on a held-out
-``val_fraction`` of the data has not improved for ``patience`` epochs (the best weights are
-kept). Deterministic for a given ``seed``: the torch RNG is seeded in a forked RNG state
-(the global state is left untouched) and torch runs on ``num_threads`` threads (1 by
-default) during fit. ``history_`` holds ``train_loss`` and ``val_loss`` per epoch.
+Training: MSE on normalised coordinates, Adam, mini-batches of ``batch_size`` 500 (the
+paper's), a held-out ``val_fraction`` for early stopping and the choice of the weights (the
+best validation loss is kept). The paper gives Adam at lr 1e-3 and no budget. rodexp counts
+the budget in **gradient steps**, not epochs (``steps`` = 4000 whatever the number of
+shapes; ``max_epochs`` an optional cap on passes over the data), because measured on the
+sim rod the error depends on the number of steps, not on the passes: with 50 epochs, 4,000
+shapes at batch 500 gave 400 steps and a DAE worse than PCA at p = 6 (0.0059 L against
+0.0039 L, paper_sim), while 4,000 steps reach 0.0010 L. The validation loss is evaluated
+every ``eval_every`` steps, so the patience (``patience`` evaluations without a better
+loss) is a fixed share of the budget at every data size, that is more epochs the fewer the
+shapes (the old per-epoch patience stopped fits of a few thousand shapes, and the noisier
+BatchNorm variant in particular, after a few dozen steps). Learning rate ``lr_schedule``:
+
+* ``plateau`` (default): ``lr`` = 3e-3, times ``lr_factor`` 0.3 after ``lr_patience`` = 5
+  evaluations without a validation loss 0.1 % below the best; the fit stops (reason
+  ``lr_min``) when it would fall below ``lr * lr_final_ratio``, else after ``steps``;
+* ``cosine``: from ``lr`` to ``lr * lr_final_ratio`` over the ``steps``;
+* ``constant``: the paper's (with ``lr=0.001``).
+
+Measured (docs/features.md, 4,000 steps): plateau at 3e-3 beat cosine at 3e-3 by about 7 %
+in 4 of 5 cases and tied in the fifth; lr 1e-3 (the paper's) is 1.5 to 2 times worse at the
+same budget; batches of 250 are better per step but slower per sample on a CPU; hidden
+[128, 64] is faster and worse. ``history_`` holds per evaluation ``step``, ``epoch``
+(passes so far), ``lr``, ``train_loss`` (mean since the last evaluation) and ``val_loss``,
+and ``budget`` (:attr:`budget_`: steps planned and done, passes, the best step, and why the
+fit stopped: ``steps``, ``max_epochs``, ``patience`` or ``lr_min``). Deterministic for a
+given ``seed``: the torch RNG is seeded in a forked RNG state (the global state is left
+untouched) and torch runs on ``num_threads`` threads (1 by default) during fit.
 
 Inference: after fit / load the weights are copied once into float64 NumPy arrays, with
 BatchNorm (eval mode) folded into the preceding linear layer and the normalisation folded
@@ -40,6 +62,7 @@ reference). torch is imported only inside fit, save and load, never at module im
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -116,6 +139,62 @@ def _sealed_arrays(state: dict[str, Any], mean: Any) -> dict[str, Any]:
     return {**{f"state_dict/{k}": v for k, v in state.items()}, "mean": mean}
 
 
+LR_SCHEDULES = ("plateau", "cosine", "constant")
+#: plateau schedule: a validation loss counts as better only if it beats the best so far by
+#: this fraction (smaller changes are noise of the mini-batch order)
+PLATEAU_MIN_IMPROVEMENT = 1e-3
+
+
+class Plateau:
+    """Reduce-on-plateau learning rate: start at ``lr``; after ``patience`` evaluations in a
+    row without a validation loss ``PLATEAU_MIN_IMPROVEMENT`` below the best so far, multiply
+    it by ``factor``; ``done`` once it would fall below ``lr * final_ratio``."""
+
+    def __init__(self, lr: float, factor: float, patience: int, final_ratio: float) -> None:
+        self.lr, self.factor, self.patience = lr, factor, patience
+        self.min_lr = lr * final_ratio
+        self.best, self.waited, self.done = float("inf"), 0, False
+
+    def update(self, loss: float) -> float:
+        """Record one validation ``loss``; returns the learning rate from now on."""
+        if loss < self.best * (1.0 - PLATEAU_MIN_IMPROVEMENT):
+            self.best, self.waited = loss, 0
+            return self.lr
+        self.waited += 1
+        if self.waited >= self.patience:
+            self.waited = 0
+            if self.lr * self.factor < self.min_lr * (1.0 - 1e-12):
+                self.done = True
+            else:
+                self.lr *= self.factor
+        return self.lr
+
+
+def lr_at(step: int, total: int, lr: float, schedule: str, final_ratio: float) -> float:
+    """Learning rate of gradient step ``step`` (0-based) of ``total`` for the schedules fixed
+    in advance: ``constant`` keeps ``lr``; ``cosine`` goes from ``lr`` at step 0 to
+    ``lr * final_ratio`` at the last step, lr_t = lr (r + (1 - r) (1 + cos(pi t / (total - 1)))
+    / 2). (``plateau`` depends on the validation losses: :class:`Plateau`.)"""
+    if schedule == "constant" or total <= 1:
+        return lr
+    if schedule != "cosine":
+        raise ValueError(f"lr_at knows the fixed schedules cosine and constant, got {schedule!r}")
+    x = min(max(step / (total - 1), 0.0), 1.0)
+    return lr * (final_ratio + (1.0 - final_ratio) * 0.5 * (1.0 + math.cos(math.pi * x)))
+
+
+def step_budget(steps: int, max_epochs: int | None, n_train: int, batch_size: int,
+                batch_norm: bool = False) -> int:
+    """Gradient steps of a fit: ``steps``, or the steps of ``max_epochs`` passes over
+    ``n_train`` shapes in batches of ``batch_size`` if that is fewer (a last batch of one is
+    skipped with BatchNorm)."""
+    if max_epochs is None:
+        return int(steps)
+    full, rest = divmod(int(n_train), int(batch_size))
+    per_epoch = full + (1 if rest >= (2 if batch_norm else 1) else 0)
+    return int(min(steps, max(per_epoch, 1) * max_epochs))
+
+
 class DAEFeatures(FeaturesBase):
     """Nonlinear shape features from an MLP autoencoder (see the module docstring).
 
@@ -131,11 +210,17 @@ class DAEFeatures(FeaturesBase):
         p: int = 4  # latent size
         hidden: list[int] = field(default_factory=lambda: [256, 64])  # encoder; decoder mirrors
         batch_norm: bool = False  # BatchNorm1d after each hidden layer (experiment, Sec. 5.2)
-        lr: float = 1e-3  # Adam learning rate (paper)
+        lr: float = 3e-3  # peak Adam learning rate (paper: 1e-3, constant; module docstring)
+        lr_schedule: str = "plateau"  # plateau | cosine | constant (the paper's)
+        lr_final_ratio: float = 0.01  # plateau: stop below lr * this; cosine: the last lr / lr
+        lr_factor: float = 0.3  # plateau: lr *= lr_factor on a plateau
+        lr_patience: int = 5  # plateau: evaluations without a better validation loss
         batch_size: int = 500  # paper
-        max_epochs: int = 50  # 40,000 shapes at N = 100: about 1 s per epoch, one thread
-        val_fraction: float = 0.1  # held out for early stopping
-        patience: int = 10  # epochs without a better validation loss before stopping
+        steps: int = 4000  # gradient steps: the budget, whatever the number of shapes
+        max_epochs: int | None = None  # optional cap on passes over the training set
+        eval_every: int = 100  # gradient steps between validation losses (curves, stopping)
+        val_fraction: float = 0.1  # held out for early stopping and the best weights
+        patience: int = 10  # evaluations without a better validation loss before stopping
         seed: int = 0
         num_threads: int = 1  # torch threads during fit; 1 makes results reproducible
         progress: bool = True  # tqdm bar during fit
@@ -149,11 +234,23 @@ class DAEFeatures(FeaturesBase):
                 )
             if not 0.0 <= self.val_fraction < 1.0:
                 raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
-            for key in ("batch_size", "max_epochs", "patience", "num_threads"):
+            for key in ("batch_size", "steps", "eval_every", "patience", "lr_patience",
+                        "num_threads"):
                 if getattr(self, key) < 1:
                     raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
+            if self.max_epochs is not None and self.max_epochs < 1:
+                raise ValueError(f"max_epochs must be >= 1 or null (no cap), got {self.max_epochs}")
             if not self.lr > 0:
                 raise ValueError(f"lr must be > 0, got {self.lr}")
+            if self.lr_schedule not in LR_SCHEDULES:
+                raise ValueError(
+                    f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got "
+                    f"{self.lr_schedule!r}"
+                )
+            if not 0.0 < self.lr_final_ratio <= 1.0:
+                raise ValueError(f"lr_final_ratio must be in (0, 1], got {self.lr_final_ratio}")
+            if not 0.0 < self.lr_factor < 1.0:
+                raise ValueError(f"lr_factor must be in (0, 1), got {self.lr_factor}")
 
     n_points_: int | None = None
 
@@ -216,7 +313,6 @@ class DAEFeatures(FeaturesBase):
         order = np.random.default_rng(cfg.seed).permutation(M)
         X_val = torch.from_numpy(Xn[order[:n_val]])
         X_tr = torch.from_numpy(Xn[order[n_val:]])
-        n_tr = X_tr.shape[0]
 
         t0 = time.perf_counter()
         old_threads = torch.get_num_threads()
@@ -226,66 +322,125 @@ class DAEFeatures(FeaturesBase):
                 torch.manual_seed(cfg.seed)
                 model = self._build(D)
                 gen = torch.Generator().manual_seed(cfg.seed)
-                history, best_epoch = self._train(model, X_tr, X_val, n_tr, gen)
+                history = self._train(model, X_tr, X_val, gen)
         finally:
             torch.set_num_threads(old_threads)
-        self.history_ = history
-        self.best_epoch_ = best_epoch
         self.fit_seconds_ = time.perf_counter() - t0
+        self.history_ = history
+        self.best_epoch_ = history["budget"]["best_epoch"]
         self._set_model(model, mean, scale)
 
-    def _train(self, model: Any, X_tr: Any, X_val: Any, n_tr: int, gen: Any) -> tuple[dict, int]:
+    def planned_steps(self, n_train: int) -> int:
+        """The gradient-step budget for ``n_train`` training shapes: ``steps``, or fewer where
+        ``max_epochs`` passes over the data end first (:func:`step_budget`)."""
+        return step_budget(self.cfg.steps, self.cfg.max_epochs, n_train,
+                           min(self.cfg.batch_size, n_train), self.cfg.batch_norm)
+
+    def _train(self, model: Any, X_tr: Any, X_val: Any, gen: Any) -> dict[str, Any]:
+        """Mini-batch Adam for the planned number of steps (see "Training" in the module
+        docstring); loads the best weights into ``model``; returns the history."""
         import torch
         from tqdm.auto import tqdm
 
         cfg = self.cfg
+        n_tr, n_val = int(X_tr.shape[0]), int(X_val.shape[0])
+        bs = min(cfg.batch_size, n_tr)
+        T = self.planned_steps(n_tr)
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
         loss_fn = torch.nn.MSELoss()
         enc, dec = model["encoder"], model["decoder"]
-        history: dict[str, list[float]] = {"train_loss": [], "val_loss": []}
-        best, best_epoch, best_state, waited = float("inf"), -1, None, 0
-        bs = min(cfg.batch_size, n_tr)
-        bar = tqdm(range(cfg.max_epochs), desc=f"fit {self.name}", disable=not cfg.progress,
-                   leave=False, unit="epoch")
-        for epoch in bar:
-            model.train()
-            perm = torch.randperm(n_tr, generator=gen)
-            total = 0.0
-            seen = 0
-            for start in range(0, n_tr, bs):
-                idx = perm[start:start + bs]
-                if idx.numel() < 2 and cfg.batch_norm:
-                    continue  # BatchNorm cannot train on a batch of one; reshuffled next epoch
-                xb = X_tr[idx]
-                opt.zero_grad(set_to_none=True)
-                loss = loss_fn(dec(enc(xb)), xb)
-                loss.backward()
-                opt.step()
-                total += float(loss.detach()) * idx.numel()
-                seen += idx.numel()
-            train_loss = total / max(seen, 1)
-            if X_val.shape[0]:
+        hist: dict[str, Any] = {"step": [], "epoch": [], "lr": [], "train_loss": [],
+                                "val_loss": []}
+        best, best_step, best_epoch, best_state, waited = float("inf"), 0, 0.0, None, 0
+        stop = "steps"
+        bar = tqdm(total=T, desc=f"fit {self.name}", disable=not cfg.progress, leave=False,
+                   unit="step")
+        plateau = (Plateau(cfg.lr, cfg.lr_factor, cfg.lr_patience, cfg.lr_final_ratio)
+                   if cfg.lr_schedule == "plateau" else None)
+        step, seen, epoch_pos, epochs_done = 0, 0, 0, 0
+        perm = torch.randperm(n_tr, generator=gen)
+        run_loss, run_n = 0.0, 0
+        model.train()
+        while step < T:
+            if epoch_pos >= n_tr:  # a new pass over the training set, reshuffled
+                perm = torch.randperm(n_tr, generator=gen)
+                epoch_pos = 0
+                epochs_done += 1
+            idx = perm[epoch_pos:epoch_pos + bs]
+            epoch_pos += bs
+            if idx.numel() < 2 and cfg.batch_norm:
+                continue  # BatchNorm cannot train on a batch of one (not counted as a step)
+            lr = (plateau.lr if plateau is not None
+                  else lr_at(step, T, cfg.lr, cfg.lr_schedule, cfg.lr_final_ratio))
+            for group in opt.param_groups:
+                group["lr"] = lr
+            xb = X_tr[idx]
+            opt.zero_grad(set_to_none=True)
+            loss = loss_fn(dec(enc(xb)), xb)
+            loss.backward()
+            opt.step()
+            step += 1
+            seen += idx.numel()
+            run_loss += float(loss.detach()) * idx.numel()
+            run_n += idx.numel()
+            if step % cfg.eval_every and step < T:
+                continue
+            train_loss = run_loss / max(run_n, 1)
+            run_loss, run_n = 0.0, 0
+            if n_val:
                 model.eval()
                 with torch.no_grad():
                     val_loss = float(loss_fn(dec(enc(X_val)), X_val))
                 model.train()
             else:
                 val_loss = float("nan")
-            history["train_loss"].append(train_loss)
-            history["val_loss"].append(val_loss)
+            for key, v in (("step", step), ("epoch", round(seen / n_tr, 4)), ("lr", lr),
+                           ("train_loss", train_loss), ("val_loss", val_loss)):
+                hist[key].append(v)
+            bar.update(step - bar.n)
             bar.set_postfix(train=f"{train_loss:.2e}", val=f"{val_loss:.2e}", refresh=False)
-            crit = val_loss if X_val.shape[0] else train_loss
+            crit = val_loss if n_val else train_loss
             if crit < best:
-                best, best_epoch, waited = crit, epoch, 0
+                best, best_step, best_epoch, waited = crit, step, round(seen / n_tr, 4), 0
                 best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
             else:
                 waited += 1
-                if waited >= cfg.patience:
+                if waited >= cfg.patience and step < T:
+                    stop = "patience"
+                    break
+            if plateau is not None:
+                plateau.update(crit)
+                if plateau.done and step < T:
+                    stop = "lr_min"
                     break
         bar.close()
+        if stop == "steps" and T < cfg.steps:
+            stop = "max_epochs"
         if best_state is not None:
             model.load_state_dict(best_state)
-        return history, best_epoch
+        hist["budget"] = {
+            "steps_planned": T, "steps": step, "epochs": round(seen / n_tr, 4),
+            "stop_reason": stop, "best_step": best_step,
+            "best_epoch": best_epoch,
+            "best_val_loss": best if n_val else float("nan"),
+            "n_train": n_tr, "n_val": n_val, "batch_size": bs,
+            "lr_schedule": cfg.lr_schedule, "lr": cfg.lr,
+            "lr_last": plateau.lr if plateau is not None else lr,
+            "eval_every": cfg.eval_every, "patience": cfg.patience,
+        }
+        return hist
+
+    @property
+    def budget_(self) -> dict[str, Any]:
+        """How the last fit used its budget: ``steps_planned``, ``steps``, ``epochs``,
+        ``stop_reason`` (``steps``: the budget ran out; ``max_epochs``: the epoch cap ended
+        it; ``patience``: no better validation loss in ``patience`` evaluations;
+        ``lr_min``: the plateau schedule would go below ``lr * lr_final_ratio``),
+        ``best_step``, ``best_epoch``, ``best_val_loss``, ``n_train``, ``n_val``,
+        ``batch_size``, ... (stored in saved files too, inside ``history_``; the wall time is
+        ``fit_seconds_``, not stored: a fit is reproducible, its duration is not)."""
+        self._check_fitted()
+        return dict(self.history_.get("budget", {}))
 
     # -- inference (NumPy fast path) -------------------------------------------------------
     def _encode(self, C: np.ndarray) -> np.ndarray:

@@ -297,6 +297,8 @@ class ReportTask(Plugin):
             ("deform", "Table 2: steps and time to converge per estimator", self._table2),
             ("deform", "Servo diagnosis: why targets fail, success by difficulty",
              self._diagnosis),
+            ("deform", "Landscape of the feature error against servo success",
+             self._landscape),
             ("bench_centerline", "Table 4: centerline extraction per frame", self._table4),
             ("train_features", "Fig. 1: reconstruction error, DAE against PCA", self._fig1),
             ("deform", "Fig. 6: T3 per step per estimator", self._fig6),
@@ -429,6 +431,99 @@ class ReportTask(Plugin):
             "whose straight path from the start snapped through; success rate (targets).", "",
             _md_table(header_b, rows_b, ["s"] * len(header_b)),
         ])
+
+    # -- landscape against servo success -----------------------------------------------------
+    #: params that make a landscape run and a deform run the same features on the same targets
+    LANDSCAPE_JOIN = ("task.target_seed", "task.target_min_change_rel",
+                      "task.max_linear_step_m", "task.max_angular_step_rad")
+
+    def _landscape(self, runs: list[Any], tc: ReportConfig) -> str:
+        """Per deform configuration of the local servo (``planner=none``): success and the
+        ``stalled`` targets beside the landscape scores (``task=landscape``) of the same
+        features on the same targets; per target, whether "the feature error never rises on
+        the straight path" predicted "converged" (from ``diagnosis/targets.json`` and
+        ``landscape/pairs.json``)."""
+        import tempfile
+
+        from rodexp.plugins.features.landscape import agreement, match_targets
+
+        def join_key(r: Any) -> tuple:
+            prm = r.data.params
+            return tuple(sorted((k, v) for k, v in prm.items()
+                                if k.startswith(("features.", "backend.", "task.fit."))
+                                or k in self.LANDSCAPE_JOIN))
+
+        local = [r for r in runs if r.data.params.get("planner.name", "none") == "none"]
+        exp = self.client.get_experiment_by_name("landscape")
+        land = [] if exp is None else list(self.client.search_runs(
+            [exp.experiment_id], "attributes.status = 'FINISHED'", max_results=tc.max_runs,
+            order_by=["attributes.start_time DESC"]))
+        how = ("`rodexp -m +experiment=paper_table2 task=landscape estimator=r1 "
+               "features=pca,dae features.p=2,4,6` (the same overrides as the deform sweep, "
+               "with `task=landscape`)")
+        if not local:
+            return "_No deform run of the local servo (planner=none) selected._"
+        newest: dict[tuple, Any] = {}
+        for r in land:  # newest first
+            newest.setdefault(join_key(r), r)
+        keys = _varying(local, ["backend.layout", "features.name", "features.p",
+                                "estimator.name"]) or ["features.name", "features.p"]
+        header = [k.split(".")[-1] for k in keys] + [
+            "targets", "success", "stalled", "steerable (landscape)", "gn_cos", "monotone",
+            "monotone_c", "success if steerable", "success if not"]
+        rows, pooled = [], []
+        tmp = Path(tempfile.mkdtemp(prefix="landscape-", dir=self.out))
+        for r in local:
+            lr = newest.get(join_key(r))
+            m = r.data.metrics
+            row: list[Any] = [r.data.params.get(k, "") for k in keys]
+            row += [_num(m.get("n_targets")), _num(m.get("success_rate")),
+                    _num(m.get("n_stalled"))]
+            if lr is None:
+                rows.append(row + ["-"] * 6)
+                continue
+            lm = lr.data.metrics
+            row += [_num(lm.get(f"landscape_{k}")) for k in ("steerable", "gn_cos", "monotone",
+                                                              "monotone_c")]
+            try:
+                d = self.client.download_artifacts(r.info.run_id, "diagnosis/targets.json",
+                                                   str(tmp / r.info.run_id))
+                q = self.client.download_artifacts(lr.info.run_id, "landscape/pairs.json",
+                                                   str(tmp / lr.info.run_id))
+                targets = json.loads(Path(d).read_text())["targets"]
+                pairs = json.loads(Path(q).read_text())["pairs"]
+            except Exception:  # noqa: BLE001 - an older run without these artifacts
+                rows.append(row + ["-", "-"])
+                continue
+            matched = match_targets(targets, pairs)
+            a = agreement(matched)
+            pooled += matched
+            row += [a["success_if_predicted"], a["success_if_not"]]
+            rows.append(row)
+        self.files.append(_write_csv(self.out / "landscape.csv", header, rows))
+        specs = ["s"] * len(keys) + [".0f", ".2f", ".0f", ".2f", ".2f", ".2f", ".2f", ".2f",
+                                     ".2f"]
+        text = [
+            "Landscape (`rodexp.plugins.features.landscape`, no servo run), on each target's "
+            "straight path in r from the start pose: steerable = share of targets where the "
+            "feature error never rises AND the features' Gauss-Newton step moves the shape "
+            "within 60 degrees of the direction to c* at every pose; gn_cos = mean of the "
+            "smallest cosine on the path; monotone = share whose feature error never rises; "
+            "monotone_c = the same for the shape error. Success if steerable: the servo's "
+            "success rate on the targets predicted steerable, and on the others.", "",
+            _md_table(header, rows, specs)]
+        if not land:
+            text += ["", f"_No landscape run found: make them with {how}._"]
+        if pooled:
+            a = agreement(pooled)
+            text += ["", "All targets above pooled: "
+                     f"{a['n']} targets, {a['n_predicted']} steerable; success "
+                     f"{_fmt(a['success_if_predicted'], '.2f')} on those, "
+                     f"{_fmt(a['success_if_not'], '.2f')} on the others; stalled "
+                     f"{a['stalled_if_predicted']} / {a['stalled_if_not']}; \"steerable\" "
+                     f"predicts \"converged\" for {_fmt(a['accuracy'], '.2f')} of the targets "
+                     f"(always predicting the majority outcome: {_fmt(a['base_rate'], '.2f')})."]
+        return "\n".join(text)
 
     # -- Table 4 ---------------------------------------------------------------------------
     def _table4(self, runs: list[Any], tc: ReportConfig) -> str:

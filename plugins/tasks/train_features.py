@@ -45,13 +45,25 @@ import dataclasses
 import json
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from rodexp.interfaces import Plugin
+from rodexp.plugins.features.landscape import LandscapeConfig
+
+
+@dataclass
+class LandscapeSettings(LandscapeConfig):
+    """:class:`~rodexp.plugins.features.landscape.LandscapeConfig`, where ``n_pairs = 0``
+    skips the measure."""
+
+    def validate(self) -> None:
+        if self.n_pairs == 0:
+            return
+        super().validate()
 
 
 @dataclass
@@ -64,10 +76,14 @@ class TrainFeaturesConfig:
     seed: int | None = None  # data generation seed; None: the run's seed
     n_test: int = 200  # held-out test shapes (paper: 200)
     split_seed: int = 0
+    steps: int | None = None  # if set, overrides features.steps (DAE) where it exists
     max_epochs: int | None = None  # if set, overrides features.max_epochs where it exists
     n_plot: int = 4  # test shapes drawn with their reconstructions
     timing_repeats: int = 300  # single-centerline encode / decode calls timed
     plots: bool = True
+    # the feature-error landscape on straight (start, target) paths of the run's backend
+    # (plugins/features/landscape.py); landscape.n_pairs = 0 skips it
+    landscape: LandscapeSettings = field(default_factory=lambda: LandscapeSettings())
 
     def validate(self) -> None:
         if self.n_samples < 3:
@@ -76,8 +92,11 @@ class TrainFeaturesConfig:
             raise ValueError(f"gen_mode must be 'targets' or 'walk', got {self.gen_mode!r}")
         if self.n_test < 1:
             raise ValueError(f"n_test must be >= 1, got {self.n_test}")
-        if self.max_epochs is not None and self.max_epochs < 1:
-            raise ValueError(f"max_epochs must be >= 1 or null, got {self.max_epochs}")
+        for key in ("steps", "max_epochs"):
+            v = getattr(self, key)
+            if v is not None and v < 1:
+                raise ValueError(f"{key} must be >= 1 or null, got {v}")
+        self.landscape.validate()
         if self.timing_repeats < 1:
             raise ValueError(f"timing_repeats must be >= 1, got {self.timing_repeats}")
 
@@ -123,7 +142,7 @@ class TrainFeaturesTask(Plugin):
 
         tc: TrainFeaturesConfig = self.cfg
         uri = tracking.tracking_uri(Path(ctx.output_root))
-        C, dinfo = self._dataset(ctx, uri)
+        C, dinfo, dmeta = self._dataset(ctx, uri)
         ctx.set_tag("rodexp.dataset_sha256", dinfo["sha256"])
         ctx.set_tag("rodexp.dataset_source", dinfo["source"])
         M = C.shape[0]
@@ -139,29 +158,28 @@ class TrainFeaturesTask(Plugin):
 
         overrides: dict[str, Any] = {}
         fname = str(ctx.cfg.features.name)
-        if tc.max_epochs is not None:
-            fields = {f.name for f in dataclasses.fields(registry.config_schema("features", fname))}
-            if "max_epochs" in fields:
-                overrides["max_epochs"] = tc.max_epochs
+        fields = {f.name for f in dataclasses.fields(registry.config_schema("features", fname))}
+        for key in ("steps", "max_epochs"):
+            if getattr(tc, key) is not None and key in fields:
+                overrides[key] = getattr(tc, key)
         features = ctx.create("features", **overrides)
         # warm-up: a throw-away fit on a few shapes pays the one-time imports (torch,
         # scikit-learn: seconds) so that train_s measures the fit alone
         warm = ctx.create("features", **overrides)
-        if hasattr(warm.cfg, "progress"):
-            warm.cfg.progress = False
-        if hasattr(warm.cfg, "max_epochs"):
-            warm.cfg.max_epochs = 1
+        for key, value in (("progress", False), ("steps", 2), ("max_epochs", 1)):
+            if hasattr(warm.cfg, key):
+                setattr(warm.cfg, key, value)
         warm.fit(C_train[: max(2 * int(getattr(warm.cfg, "p", 1)), 64)])
         t0 = time.perf_counter()
         features.fit(C_train)
         train_s = time.perf_counter() - t0
 
         history = getattr(features, "history_", None)
+        budget = dict(history.get("budget", {})) if history else {}
         if history:
-            for epoch, (tl, vl) in enumerate(
-                zip(history.get("train_loss", []), history.get("val_loss", []), strict=False)
-            ):
-                ctx.log_metrics({"train_loss": tl, "val_loss": vl}, step=epoch)
+            self._log_curves(ctx, history)
+        if budget:
+            ctx.set_tag("rodexp.fit_stop_reason", budget.get("stop_reason"))
 
         out = recon_metrics(features, C_test)
         n_tr_eval = min(len(C_train), 2000)
@@ -172,10 +190,16 @@ class TrainFeaturesTask(Plugin):
         out["decode_ms"] = time_single(features.decode, s_one, tc.timing_repeats)
         out.update({"train_s": train_s, "n_train": float(len(C_train)),
                     "n_test": float(len(C_test))})
-        best = getattr(features, "best_epoch_", None)
-        if best is not None and history:
-            out["best_epoch"] = float(best)
-            out["epochs"] = float(len(history.get("train_loss", [])))
+        if budget:
+            out.update({
+                "fit_steps": float(budget["steps"]),
+                "fit_steps_planned": float(budget["steps_planned"]),
+                "fit_epochs": float(budget["epochs"]),
+                "best_step": float(budget["best_step"]),
+                "best_epoch": float(budget["best_epoch"]),
+                "fit_stopped_early": float(budget["stop_reason"] == "patience"),
+            })
+        out.update(self._landscape(ctx, features, dinfo, dmeta))
 
         model_dir = Path(ctx.run_dir) / artifacts.MODEL_DIR
         if model_dir.exists():
@@ -194,6 +218,7 @@ class TrainFeaturesTask(Plugin):
             "split": {"n_test": tc.n_test, "split_seed": tc.split_seed,
                       "n_train": int(len(C_train))},
             "metrics": out,
+            "training": budget or None,
             "run_id": ctx.run_id,
         }
         (model_dir / artifacts.MODEL_META).write_text(json.dumps(meta, indent=2, default=str))
@@ -202,15 +227,16 @@ class TrainFeaturesTask(Plugin):
             self._plots(ctx, features, C_test, history, tc.n_plot)
         return out
 
-    def _dataset(self, ctx: Any, uri: str) -> tuple[np.ndarray, dict]:
+    def _dataset(self, ctx: Any, uri: str) -> tuple[np.ndarray, dict, dict]:
+        """``(C (M, N, 2), info, the dataset's own metadata)``."""
         from rodexp.plugins.backends.sim.dataset import load_dataset
         from rodexp.plugins.tasks import artifacts
         from rodexp.plugins.tasks.common import GenerateSettings, generated_dataset
 
         tc: TrainFeaturesConfig = self.cfg
         if tc.dataset:
-            C, _, _, info = artifacts.load_dataset_ref(tc.dataset, ctx.cache_dir, uri)
-            return C, info.as_dict()
+            C, _, meta, info = artifacts.load_dataset_ref(tc.dataset, ctx.cache_dir, uri)
+            return C, info.as_dict(), meta
         gen = GenerateSettings(
             n_samples=tc.n_samples, mode=tc.gen_mode, step_m=tc.step_m, step_rad=tc.step_rad,
             seed=int(tc.seed if tc.seed is not None else ctx.seed),
@@ -225,7 +251,43 @@ class TrainFeaturesTask(Plugin):
             sha256=str(meta["sha256"]), n_samples=int(C.shape[0]), n_points=int(C.shape[1]),
         ).as_dict()
         info["generate"] = dataclasses.asdict(gen)
-        return C, info
+        return C, info, meta
+
+    def _landscape(self, ctx: Any, features: Any, dinfo: dict, dmeta: dict) -> dict[str, float]:
+        """``landscape_*`` metrics of the fitted features on straight (start, target) paths of
+        the run's backend (:mod:`rodexp.plugins.features.landscape`; the paths are cached
+        under ``<cache_dir>/landscape/<hash>``), or nothing, with the tag
+        ``rodexp.landscape`` saying why, where the backend cannot make paths in the units
+        the features were trained in."""
+        from rodexp.plugins.features import landscape as ls
+
+        lc: LandscapeSettings = self.cfg.landscape
+        if lc.n_pairs == 0:
+            return {}
+        why = _landscape_unavailable(ctx, dinfo, dmeta)
+        if why:
+            ctx.set_tag("rodexp.landscape", f"skipped: {why}")
+            return {}
+        t0 = time.perf_counter()
+        paths, made = ls.cached_paths(ctx.cache_dir, _plain(ctx.cfg.backend), lc,
+                                      lambda: ctx.create("backend"))
+        ctx.set_tag("rodexp.landscape", "generated" if made else "cache")
+        m = ls.landscape_metrics(features, paths, lc.rise_tol, lc.steer_cos)
+        out = {f"landscape_{k}": float(v) for k, v in m.items()}
+        out["landscape_s"] = time.perf_counter() - t0
+        return out
+
+    @staticmethod
+    def _log_curves(ctx: Any, history: dict) -> None:
+        """The loss curves as per-step metrics ``train_loss``, ``val_loss`` and ``lr``, at the
+        gradient step of each evaluation (``history["step"]``; epochs for plugins that
+        record per epoch)."""
+        n = len(history.get("train_loss", []))
+        steps = history.get("step") or list(range(n))
+        for i in range(n):
+            row = {k: history[k][i] for k in ("train_loss", "val_loss", "lr")
+                   if k in history and i < len(history[k])}
+            ctx.log_metrics(row, step=int(steps[i]))
 
     @staticmethod
     def _plots(ctx: Any, features: Any, C_test: np.ndarray, history: dict | None,
@@ -251,12 +313,23 @@ class TrainFeaturesTask(Plugin):
             fig.tight_layout()
             ctx.log_figure(fig, "plots/reconstructions.png")
         if history and history.get("train_loss"):
-            fig, ax = plt.subplots(figsize=(5, 3.2))
-            ax.plot(history["train_loss"], label="train")
-            ax.plot(history.get("val_loss", []), label="validation")
-            ax.set(xlabel="epoch", ylabel="MSE (normalised)", yscale="log",
-                   title=f"{features.name} training")
-            ax.legend()
+            fig, ax = plt.subplots(figsize=(5.5, 3.4))
+            x = history.get("step") or list(range(len(history["train_loss"])))
+            ax.plot(x, history["train_loss"], label="train")
+            ax.plot(x[: len(history.get("val_loss", []))], history.get("val_loss", []),
+                    label="validation")
+            budget = history.get("budget", {})
+            if budget.get("best_step"):
+                ax.axvline(budget["best_step"], color="k", lw=0.8, ls=":", label="best")
+            ax.set(xlabel="gradient step" if history.get("step") else "epoch",
+                   ylabel="MSE (normalised)", yscale="log",
+                   title=f"{features.name} training"
+                   + (f" (stopped: {budget['stop_reason']})" if budget else ""))
+            ax.legend(loc="upper right", fontsize=7)
+            if history.get("lr"):
+                ax2 = ax.twinx()
+                ax2.plot(x[: len(history["lr"])], history["lr"], color="0.6", lw=0.8)
+                ax2.set(ylabel="learning rate", yscale="log")
             fig.tight_layout()
             ctx.log_figure(fig, "plots/training_history.png")
 
@@ -318,3 +391,42 @@ class TrainFeaturesTask(Plugin):
                 + ("(**agrees**)." if best == 4 else "(**disagrees**).")
             )
         return "\n".join(lines) + "\n"
+
+
+#: the backend settings that decide the shapes (a dataset made with other values is another
+#: rod: the landscape is not measured on this run's backend then)
+_SHAPE_KEYS = ("layout", "length_m", "n_points", "end0_dofs", "end1_dofs", "end0_start",
+               "end1_start", "stiffness", "stiffness_profile", "stiffness_end_ratio",
+               "stiffness_values", "linear_density_kgpm", "gravity_mps2")
+
+
+def _plain(node: Any) -> Any:
+    from omegaconf import DictConfig, ListConfig, OmegaConf
+
+    if isinstance(node, DictConfig | ListConfig):
+        return OmegaConf.to_container(node, resolve=True)
+    return node
+
+
+def _landscape_unavailable(ctx: Any, dinfo: dict, dmeta: dict) -> str:
+    """Why the landscape cannot be measured for this run ("" if it can): the backend must
+    give centerlines (the simulator without a camera) and move along paths; a dataset named
+    by reference must come from a rod with this backend's shape settings."""
+    from rodexp import registry
+
+    b = _plain(ctx.cfg.get("backend")) or {}
+    name = b.get("name")
+    if not name:
+        return "no backend configured"
+    cls = registry.get_class("backend", name)
+    if getattr(cls, "observes_images", False) or b.get("observation", "centerline") == "image":
+        return "the backend observes images (paths need the model's centerlines)"
+    if not (hasattr(cls, "move_to") and hasattr(cls, "sample_r")):
+        return f"backend {name!r} cannot move along paths (no move_to / sample_r)"
+    if dinfo.get("source") != "generated":
+        rod = dmeta.get("rod") or dmeta.get("backend") or {}
+        diff = [k for k in _SHAPE_KEYS if k in rod and k in b and rod[k] != b[k]]
+        if diff:
+            return ("the dataset was made with other backend settings ("
+                    + ", ".join(f"{k}: {rod[k]!r} vs {b[k]!r}" for k in diff) + ")")
+    return ""

@@ -1,4 +1,5 @@
-"""DAE features: determinism, beating PCA on a curved family, NumPy fast path, files."""
+"""DAE features: determinism, the step budget and its stop reasons, beating PCA on a curved
+family, NumPy fast path, files."""
 
 from __future__ import annotations
 
@@ -9,7 +10,14 @@ import numpy as np
 import pytest
 
 from rodexp import registry
-from rodexp.plugins.features.dae import DAEFeatures, fold_sequential, mlp_forward
+from rodexp.plugins.features.dae import (
+    DAEFeatures,
+    Plateau,
+    fold_sequential,
+    lr_at,
+    mlp_forward,
+    step_budget,
+)
 from rodexp.plugins.features.pca import PCAFeatures
 from rodexp.plugins.features.serialization import FeaturesFileError
 from rodexp.plugins.features.synthetic import curve_family, mean_point_error
@@ -17,7 +25,7 @@ from rodexp.plugins.features.synthetic import curve_family, mean_point_error
 torch = pytest.importorskip("torch")
 
 N = 50
-QUICK = dict(hidden=[64, 16], max_epochs=15, progress=False)
+QUICK = dict(hidden=[64, 16], steps=150, eval_every=10, progress=False)
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +36,8 @@ def small():
 
 @pytest.fixture(scope="module")
 def quick_bn(small):
-    """A short fit WITH BatchNorm (non-trivial running statistics to fold)."""
-    return DAEFeatures(p=3, batch_norm=True, **QUICK).fit(small)
+    """A short fit WITH BatchNorm (non-trivial running statistics to fold), cosine schedule."""
+    return DAEFeatures(p=3, batch_norm=True, lr_schedule="cosine", **QUICK).fit(small)
 
 
 def test_same_seed_gives_identical_encodings(small):
@@ -46,7 +54,7 @@ def test_fit_leaves_global_torch_state_alone(small):
     torch.manual_seed(123)
     expected = torch.rand(3)
     torch.manual_seed(123)
-    DAEFeatures(p=2, **{**QUICK, "max_epochs": 2}).fit(small)
+    DAEFeatures(p=2, **{**QUICK, "steps": 5}).fit(small)
     np.testing.assert_array_equal(torch.rand(3).numpy(), expected.numpy())
     assert torch.get_num_threads() == threads
 
@@ -103,33 +111,92 @@ def test_latent_is_in_unit_interval_and_history_is_recorded(quick_bn, small):
     S = quick_bn.encode(small)
     assert S.min() > 0.0 and S.max() < 1.0  # sigmoid latent, Sec. 3.2
     h = quick_bn.history_
-    assert len(h["train_loss"]) == len(h["val_loss"]) == QUICK["max_epochs"]
+    n_eval = QUICK["steps"] // QUICK["eval_every"]
+    assert len(h["train_loss"]) == len(h["val_loss"]) == len(h["lr"]) == n_eval
+    assert h["step"] == list(range(10, 151, 10))
     assert h["train_loss"][-1] < h["train_loss"][0]
-    assert 0 <= quick_bn.best_epoch_ < QUICK["max_epochs"]
-    assert quick_bn.best_epoch_ == int(np.argmin(h["val_loss"]))
+    # cosine decay from lr to lr * lr_final_ratio at the last step
+    assert h["lr"][0] < quick_bn.cfg.lr and h["lr"][-1] == pytest.approx(
+        quick_bn.cfg.lr * quick_bn.cfg.lr_final_ratio)
+    assert all(a > b for a, b in zip(h["lr"], h["lr"][1:], strict=False))
+    b = quick_bn.budget_
+    assert b["stop_reason"] == "steps" and b["steps"] == b["steps_planned"] == 150
+    assert b["best_step"] == h["step"][int(np.argmin(h["val_loss"]))]
+    assert b["best_val_loss"] == min(h["val_loss"])
+    # 540 training shapes, one batch of 500 and one of 40 per pass: 150 steps = 75 passes
+    assert b["n_train"] == 540 and b["n_val"] == 60 and b["epochs"] == pytest.approx(75.0)
+    assert quick_bn.best_epoch_ == b["best_epoch"] <= 75.0
 
 
 def test_normalisation_is_centre_and_one_scale(small):
-    f = DAEFeatures(p=2, **{**QUICK, "max_epochs": 1}).fit(small)
+    f = DAEFeatures(p=2, **{**QUICK, "steps": 1}).fit(small)
     np.testing.assert_allclose(f.mean_, small.mean(axis=0))
     assert f.scale_ == pytest.approx(np.abs(small - small.mean(axis=0)).max())
 
 
-def test_early_stopping_stops_after_patience_epochs(small):
-    # lr so small that float32 weights never change: no epoch improves on the first
-    f = DAEFeatures(p=2, lr=1e-30, patience=3, **{**QUICK, "max_epochs": 100}).fit(small)
+def test_early_stopping_stops_after_patience_evaluations(small):
+    # lr so small that float32 weights never change: no evaluation improves on the first
+    f = DAEFeatures(p=2, lr=1e-30, patience=3, **{**QUICK, "steps": 1000}).fit(small)
     assert len(f.history_["val_loss"]) == 4
-    assert f.best_epoch_ == 0
+    assert f.budget_["stop_reason"] == "patience"
+    assert f.budget_["steps"] == 40 and f.budget_["best_step"] == 10
+
+
+def test_max_epochs_caps_the_budget(small):
+    # 540 training shapes at batch 500: 2 steps per pass; 3 passes = 6 steps of the 150
+    f = DAEFeatures(p=2, max_epochs=3, **QUICK).fit(small)
+    assert f.budget_["stop_reason"] == "max_epochs"
+    assert f.budget_["steps"] == f.budget_["steps_planned"] == 6
+    assert f.budget_["epochs"] == pytest.approx(3.0)
+    assert f.history_["step"] == [6]  # the last step is always evaluated
+
+
+def test_step_budget_and_learning_rate_schedule():
+    assert step_budget(4000, None, 100, 500) == 4000
+    assert step_budget(4000, 10, 36000, 500) == 720  # 72 batches per pass
+    assert step_budget(4000, 10, 1001, 500) == 30  # 500, 500, 1
+    assert step_budget(4000, 10, 1001, 500, batch_norm=True) == 20  # a batch of 1 is skipped
+    assert lr_at(0, 100, 1e-3, "cosine", 0.01) == pytest.approx(1e-3)
+    assert lr_at(99, 100, 1e-3, "cosine", 0.01) == pytest.approx(1e-5)
+    assert lr_at(49.5, 100, 1e-3, "cosine", 0.01) == pytest.approx(0.505e-3)
+    assert lr_at(37, 100, 1e-3, "constant", 0.01) == 1e-3
+    with pytest.raises(ValueError, match="fixed schedules cosine and constant, got 'plateau'"):
+        lr_at(1, 10, 1e-3, "plateau", 0.1)
+
+
+def test_plateau_schedule_reduces_then_stops():
+    pl = Plateau(lr=1.0, factor=0.5, patience=2, final_ratio=0.2)
+    assert pl.update(10.0) == 1.0  # better
+    assert pl.update(9.995) == 1.0  # less than 0.1 % better: a plateau evaluation
+    assert pl.update(10.0) == 0.5  # two in a row: lr halved
+    assert pl.update(5.0) == 0.5  # better again, the count restarts
+    pl.update(5.0)
+    assert pl.update(5.0) == 0.25 and not pl.done
+    pl.update(5.0)
+    assert pl.update(5.0) == 0.25 and pl.done  # 0.125 would be below 1.0 * 0.2
+
+
+def test_plateau_fit_stops_at_the_smallest_learning_rate(small):
+    # lr so small that nothing improves: after each lr_patience evaluations lr is cut by
+    # lr_factor, until the next cut would go below lr * lr_final_ratio
+    f = DAEFeatures(p=2, lr=1e-30, lr_schedule="plateau", lr_factor=0.1, lr_patience=2,
+                    lr_final_ratio=0.01, patience=100, **{**QUICK, "steps": 1000}).fit(small)
+    b = f.budget_
+    assert b["stop_reason"] == "lr_min"
+    # evaluation 1 sets the best; 2-3 plateau (lr / 10), 4-5 (lr / 100), 6-7: would be / 1000
+    assert b["steps"] == 70 and b["lr_last"] == pytest.approx(1e-32)
+    assert f.history_["lr"][:3] == [1e-30, 1e-30, 1e-30]
 
 
 def test_no_validation_split(small):
-    f = DAEFeatures(p=2, val_fraction=0.0, **{**QUICK, "max_epochs": 3}).fit(small)
+    f = DAEFeatures(p=2, val_fraction=0.0, **{**QUICK, "steps": 30}).fit(small)
     assert np.isnan(f.history_["val_loss"]).all()
     assert len(f.history_["train_loss"]) == 3
+    assert f.budget_["n_val"] == 0 and f.budget_["stop_reason"] == "steps"
 
 
 def test_progress_bar(small, capsys):
-    DAEFeatures(p=2, **{**QUICK, "max_epochs": 2, "progress": True}).fit(small)
+    DAEFeatures(p=2, **{**QUICK, "steps": 20, "progress": True}).fit(small)
     assert "fit dae" in capsys.readouterr().err
 
 
@@ -140,6 +207,12 @@ def test_bad_config_raises():
         registry.create("features", "dae", hidden=[])
     with pytest.raises(registry.PluginConfigError, match="hidden"):
         registry.create("features", "dae", hidden="big")
+    with pytest.raises(registry.PluginConfigError, match="lr_schedule must be one of"):
+        registry.create("features", "dae", lr_schedule="step")
+    with pytest.raises(registry.PluginConfigError, match="steps must be >= 1"):
+        registry.create("features", "dae", steps=0)
+    with pytest.raises(registry.PluginConfigError, match="max_epochs must be >= 1 or null"):
+        registry.create("features", "dae", max_epochs=0)
 
 
 def test_load_uses_weights_only(quick_bn, tmp_path, monkeypatch):
@@ -200,7 +273,7 @@ def test_load_refuses_pickled_objects(quick_bn, tmp_path):
 
 
 def test_encode_one_centerline_is_fast(small):
-    f = DAEFeatures(p=4, max_epochs=1, progress=False).fit(small)  # default architecture
+    f = DAEFeatures(p=4, steps=1, progress=False).fit(small)  # default architecture
     c = small[0].reshape(N, 2)
     per_call = min(timeit.repeat(lambda: f.encode(c), number=200, repeat=5)) / 200
     assert per_call < 1e-3  # target 0.1 ms; 10x slack for CI

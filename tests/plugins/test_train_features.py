@@ -75,8 +75,9 @@ def _client() -> MlflowClient:
 
 
 def _train(outputs, name, *overrides) -> Run:
+    """A train_features job; the landscape is off unless an override sets its n_pairs."""
     run = Run(outputs, ["task=train_features", f"task.n_test={N_TEST}", "task.timing_repeats=20",
-                        *overrides], name)
+                        "task.landscape.n_pairs=0", *overrides], name)
     run.out = run.task()
     return run
 
@@ -174,7 +175,7 @@ def test_dataset_by_run_id_and_fit_cache(outputs, dataset_file):
 
 def test_in_process_dataset_is_cached_and_dae_model_roundtrips(outputs):
     common = ["task.n_samples=400", "task.max_epochs=2", "features.progress=false",
-              "features.hidden=[32,16]"]
+              "features.hidden=[32,16]", "features.eval_every=1", "task.landscape.n_pairs=3"]
     a = _train(outputs, "dae_a", "features=dae", "features.p=2", *common)
     b = _train(outputs, "dae_b", "features=dae", "features.p=4", *common)
     ta = _client().get_run(a.run_id).data.tags
@@ -182,14 +183,29 @@ def test_in_process_dataset_is_cached_and_dae_model_roundtrips(outputs):
     assert ta["rodexp.dataset_cache"] == "generated" and tb["rodexp.dataset_cache"] == "cache"
     assert ta["rodexp.dataset_sha256"] == tb["rodexp.dataset_sha256"]
     assert len(list((outputs / "cache" / "datasets").glob("*/dataset.npz"))) == 1
-    assert b.out["epochs"] <= 2
+    # the budget: 300 shapes left after the test split, 270 after the 10 % validation split:
+    # one batch per pass, so max_epochs = 2 passes end the fit after 2 steps, and say so
+    assert b.out["fit_epochs"] == pytest.approx(2.0) and b.out["fit_steps"] == 2
+    assert b.out["fit_steps_planned"] == 2 and b.out["fit_stopped_early"] == 0
+    assert tb["rodexp.fit_stop_reason"] == "max_epochs"
+    # the landscape: paths made once (run a), reused by run b, scores in [0, 1]
+    assert ta["rodexp.landscape"] == "generated" and tb["rodexp.landscape"] == "cache"
+    assert len(list((outputs / "cache" / "landscape").glob("*.npz"))) == 1
+    assert b.out["landscape_n_pairs"] == 3
+    for key in ("landscape_monotone", "landscape_monotone_c"):
+        assert 0.0 <= b.out[key] <= 1.0
+    assert np.isfinite(b.out["landscape_rank_corr"]) and b.out["landscape_rise"] >= 0
 
     names = {x.path for x in _client().list_artifacts(b.run_id, "model")}
     assert "model/features.pt" in names
     plots = {x.path for x in _client().list_artifacts(b.run_id, "plots")}
     assert "plots/training_history.png" in plots
-    hist = _client().get_metric_history(b.run_id, "val_loss")
-    assert [h.step for h in hist] == list(range(int(b.out["epochs"])))
+    # loss curves and the learning rate at every evaluation, by gradient step
+    for key in ("train_loss", "val_loss", "lr"):
+        hist = _client().get_metric_history(b.run_id, key)
+        assert [h.step for h in hist] == [1, 2], key
+    lrs = [h.value for h in _client().get_metric_history(b.run_id, "lr")]
+    assert lrs[0] > lrs[-1] == pytest.approx(0.003 * 0.01)  # cosine decay
 
     loaded, info = artifacts.load_model_ref(b.run_id, outputs / "cache")
     local = registry.get_class("features", "dae").load(b.ctx.run_dir / "model" / "features.pt")
@@ -198,6 +214,9 @@ def test_in_process_dataset_is_cached_and_dae_model_roundtrips(outputs):
     np.testing.assert_array_equal(loaded.encode(C[:20]), local.encode(C[:20]))
     meta = json.loads((b.ctx.run_dir / "model" / "meta.json").read_text())
     assert meta["features"]["max_epochs"] == 2 and meta["dataset"]["source"] == "generated"
+    assert meta["training"]["stop_reason"] == "max_epochs" and meta["training"]["steps"] == 2
+    # ... and the model file keeps the budget too (inside its history)
+    assert local.budget_ == meta["training"]
     assert recon_metrics(loaded, C[:20])["recon_error"] > 0
 
 
