@@ -26,7 +26,8 @@ def test_features_vs_pca_sweep_runs_six_jobs_with_summary(outputs):
     env = dict(os.environ, RODEXP_OUTPUT_DIR=str(outputs), HYDRA_FULL_ERROR="1",
                MLFLOW_TRACKING_URI="sqlite:///" + str(outputs / "mlflow.db"))
     args = ["-m", _experiment_override("features_vs_pca"), "task.n_samples=300",
-            "task.n_test=50", "task.max_epochs=2", "task.timing_repeats=5", "task.plots=false"]
+            "task.n_test=50", "task.max_epochs=2", "task.timing_repeats=5", "task.plots=false",
+            "task.landscape.n_pairs=3"]
     proc = subprocess.run([sys.executable, "-m", "rodexp", *args], capture_output=True,
                           text=True, env=env, timeout=300, cwd=str(outputs.parent))
     assert proc.returncode == 0, f"{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
@@ -47,11 +48,15 @@ def test_features_vs_pca_sweep_runs_six_jobs_with_summary(outputs):
 
     sweep_dir = Path(parent.data.tags["rodexp.sweep_dir"])
     summary = (sweep_dir / "summary.md").read_text()
-    assert "| p | DAE recon_error | PCA recon_error |" in summary
+    assert "| p | DAE recon_error | PCA recon_error | DAE / PCA | DAE steerable |" in summary
+    # the landscape beside the reconstruction error, its paths made once for all six jobs
+    assert all("landscape_steerable" in r.data.metrics for r in children)
+    assert len(list((outputs / "cache" / "landscape").glob("*.npz"))) == 1
     rows = [ln for ln in summary.splitlines() if ln.startswith(("| 2 |", "| 4 |", "| 6 |"))]
     assert len(rows) == 3 and all("| - |" not in ln.split("DAE")[0] for ln in rows)
     for ln in rows:
         cells = [c.strip() for c in ln.strip("|").split("|")]
         float(cells[1]), float(cells[2])  # both columns filled
+        assert 0 <= float(cells[4]) <= 1 and 0 <= float(cells[5]) <= 1  # steerable
     assert "summary.md" in {a.path for a in client.list_artifacts(parent.info.run_id)}
     assert client.get_run(parent.info.run_id).info.status == "FINISHED"

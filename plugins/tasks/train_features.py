@@ -335,8 +335,9 @@ class TrainFeaturesTask(Plugin):
 
     @staticmethod
     def sweep_summary(runs: list[Any]) -> str:
-        """Markdown: ``recon_error`` of DAE and PCA side by side per p, and the paper's claim
-        (DAE beats PCA at every p; p = 4 best for the DAE) checked on these runs."""
+        """Markdown: ``recon_error`` and ``landscape_steerable`` of DAE and PCA side by side
+        per p, and the paper's claim (DAE beats PCA at every p; p = 4 best for the DAE)
+        checked on these runs."""
         table: dict[int, dict[str, dict[str, float]]] = {}
         for run in runs:
             params, m = run.data.params, run.data.metrics
@@ -357,9 +358,9 @@ class TrainFeaturesTask(Plugin):
             "recon_error = mean over test shapes of the mean point distance ||c_i - c_hat_i||, "
             "in centerline units (m for the simulator).",
             "",
-            "| p | DAE recon_error | PCA recon_error | DAE / PCA | DAE train_s | PCA train_s "
-            "| DAE encode_ms | PCA encode_ms |",
-            "|---|---|---|---|---|---|---|---|",
+            "| p | DAE recon_error | PCA recon_error | DAE / PCA | DAE steerable "
+            "| PCA steerable | DAE train_s | PCA train_s | DAE encode_ms | PCA encode_ms |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         wins, dae_by_p = [], {}
         for p in sorted(table):
@@ -372,10 +373,20 @@ class TrainFeaturesTask(Plugin):
                 wins.append((p, d < c))
             lines.append(
                 f"| {p} | {cell(p, 'dae')} | {cell(p, 'pca')} | {ratio} "
+                f"| {cell(p, 'dae', 'landscape_steerable', '.2f')} "
+                f"| {cell(p, 'pca', 'landscape_steerable', '.2f')} "
                 f"| {cell(p, 'dae', 'train_s', '.3g')} | {cell(p, 'pca', 'train_s', '.3g')} "
                 f"| {cell(p, 'dae', 'encode_ms', '.3g')} | {cell(p, 'pca', 'encode_ms', '.3g')} |"
             )
-        lines.append("")
+        lines += [
+            "",
+            "steerable (the landscape, rodexp.plugins.features.landscape): share of "
+            "(start, target) pairs of this backend, drawn as deform draws its targets, on "
+            "whose straight path the features' error never rises, their Gauss-Newton step "
+            "never moves the shape away from the target and they see every direction of "
+            "shape change: what a local servo (planner=none) needs.",
+            "",
+        ]
         if wins:
             beaten = all(w for _, w in wins)
             where = ", ".join(f"p = {p}" for p, w in wins if not w)
