@@ -32,8 +32,8 @@ backend:
 features:
   p: 4
 controller:
-  constraints: none           # the paper's closed form (eq. 34): with the QP and this large
-                              # step box every target ended on a wrong branch (measured)
+  constraints: none           # the paper's closed form (eq. 34): the paper's controller, so
+                              # only the estimator differs from the paper's set-up
 task:
   n_targets: 100
   target_seed: 2021
