@@ -77,7 +77,8 @@ def test_report_skips_empty_sections_and_reads_fake_runs(outputs, tmp_path):
     summary = ReportTask(ReportConfig(output_dir=str(tmp_path / "rep"))).run(ctx)
     md = (tmp_path / "rep" / "report.md").read_text()
     assert summary["n_sections"] == 2
-    assert md.count("_Skipped: no finished `deform` run selected") == 3
+    # Table 2, the diagnosis, the landscape and Fig. 6
+    assert md.count("_Skipped: no finished `deform` run selected") == 4
     assert "_Skipped: no finished `validate_jacobian` run selected" in md
     fig1 = _csv(tmp_path / "rep" / "fig1.csv")
     assert [r["p"] for r in fig1] == ["2", "4", "6"]
@@ -127,3 +128,22 @@ def test_report_on_a_real_sweep_and_validation_run(outputs):
     arts = {a.path for a in client.list_artifacts(run.info.run_id, "report")}
     assert {"report/report.md", "report/table2.csv", "report/fig6_T3.png"} <= arts
     assert json.loads((out / "files.json").read_text())[0] == "report.md"
+
+
+def test_report_tells_the_fitting_physics_apart(outputs, tmp_path):
+    """A transfer run (features fitted on the sim, servo on elastica) and the runs beside it
+    are separate rows: task.fit.backend, empty for the run's own backend, shows as it."""
+    cases = [("sim", "", 20, 18), ("elastica", "sim", 20, 19), ("elastica", "", 20, 17)]
+    for backend, fit_backend, n, ok in cases:
+        _fake_run(outputs, "deform",
+                  {"backend": {"name": backend, "layout": "paper_sim"},
+                   "estimator": {"name": "r1"},
+                   "task": {"name": "deform", "fit": {"backend": fit_backend}}},
+                  {"n_targets": n, "success_rate": ok / n, "n_converged": ok,
+                   "n_stalled": n - ok, "steps": 35.0, "steps_median_converged": 35.0})
+    ReportTask(ReportConfig(output_dir=str(tmp_path / "rep"), selection="all")).run(
+        _Ctx(outputs))
+    rows = _csv(tmp_path / "rep" / "failures.csv")
+    got = {(r["backend.name"], r["task.fit.backend"]): float(r["success"]) for r in rows}
+    assert got == {("sim", "sim"): 0.9, ("elastica", "sim"): 0.95,
+                   ("elastica", "elastica"): 0.85}

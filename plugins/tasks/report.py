@@ -54,7 +54,19 @@ PAPER_TABLE4_S = {"thinning": 1.68, "kmeans": 0.98, "som": 0.38}  # s per frame,
 PAPER_TABLE4_NAME = {"thinning": "OpenCV/thinning", "kmeans": "CL (k-means)", "som": "SOM"}
 PAPER_ORDER = ["r1", "sr1", "dfp", "bfgs"]
 CONFIG_KEYS = ["estimator.name", "controller.name", "features.name", "features.p",
-               "backend.layout", "planner.name", "controller.constraints"]
+               "backend.name", "task.fit.backend", "backend.layout", "planner.name",
+               "controller.constraints"]
+
+
+def _param(run: Any, key: str) -> str:
+    """A run's param; ``task.fit.backend`` (the physics the features were fitted on) is the
+    run's own ``backend.name`` where it is empty, so a transfer (fitted on sim, servo on
+    elastica) and the runs beside it are told apart in every table."""
+    params = run.data.params
+    value = params.get(key, "")
+    if key == "task.fit.backend" and not value:
+        value = params.get("backend.name", "")
+    return value
 SECTION_EXPERIMENTS = ["deform", "validate_jacobian", "train_features", "bench_centerline"]
 
 
@@ -103,7 +115,7 @@ def _status_split(runs: list[Any]) -> tuple[list[Any], list[Any]]:
 
 
 def _config_key(run: Any) -> tuple:
-    return tuple(run.data.params.get(k, "") for k in CONFIG_KEYS)
+    return tuple(_param(run, k) for k in CONFIG_KEYS)
 
 
 def _and(*parts: str) -> str:
@@ -229,13 +241,13 @@ def _write_csv(path: Path, header: list[str], rows: list[list[Any]]) -> Path:
 
 
 def _varying(runs: list[Any], keys: list[str]) -> list[str]:
-    return [k for k in keys if len({r.data.params.get(k) for r in runs}) > 1]
+    return [k for k in keys if len({_param(r, k) for r in runs}) > 1]
 
 
 def _group(runs: list[Any], keys: list[str]) -> OrderedDict[tuple, list[Any]]:
     groups: OrderedDict[tuple, list[Any]] = OrderedDict()
     for r in runs:
-        groups.setdefault(tuple(r.data.params.get(k, "") for k in keys), []).append(r)
+        groups.setdefault(tuple(_param(r, k) for k in keys), []).append(r)
     return groups
 
 
@@ -485,7 +497,7 @@ class ReportTask(Plugin):
         for r in local:
             lr = newest.get(join_key(r))
             m = r.data.metrics
-            row: list[Any] = [r.data.params.get(k, "") for k in keys]
+            row: list[Any] = [_param(r, k) for k in keys]
             row += [_num(m.get("n_targets")), _num(m.get("success_rate")),
                     _num(m.get("n_stalled"))]
             if lr is None:
