@@ -80,6 +80,35 @@ def test_yaml_keys_match_schema():
             assert keys == fields, f"conf/{group}/{option}.yaml: {keys ^ fields}"
 
 
+def _same(a, b) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float) or isinstance(b, float):
+        return a == pytest.approx(b, rel=1e-6)
+    return a == b
+
+
+def test_yaml_values_are_the_schema_defaults():
+    """The YAML of a plugin restates its dataclass's defaults (for the comments): the values
+    must agree, nested blocks included (conf/features/dae.yaml once said cosine while the
+    DAE's default was plateau)."""
+    import dataclasses
+
+    from omegaconf import OmegaConf
+
+    for group in GROUPS:
+        for option in _options(group):
+            schema = registry.config_schema(group, option)
+            if schema is None:
+                continue
+            node = OmegaConf.to_container(_compose([f"{group}={option}"])[group], resolve=True)
+            defaults = dataclasses.asdict(schema())
+            wrong = {k: (node[k], v) for k, v in defaults.items() if not _same(node[k], v)}
+            assert not wrong, f"conf/{group}/{option}.yaml (yaml, dataclass): {wrong}"
+
+
 @pytest.mark.parametrize("experiment", sorted(p.stem for p in (CONF / "experiment").glob("*.yaml")))
 def test_experiment_presets_compose(experiment):
     cfg = _compose([f"+experiment={experiment}"])

@@ -23,3 +23,4 @@ fit:                          # the features, exactly as task=deform fits them (
   max_angular_step_rad: 0.1
   model: ""
   dataset: ""
+  backend: ""

@@ -20,4 +20,5 @@ fit:
   max_angular_step_rad: 0.1
   model: ""                   # a saved features model: path, or a train_features run id
   dataset: ""                 # fit on a generate dataset (path or run id) instead of random motions
+  backend: ""                 # record the fitting shapes on this backend (e.g. sim); empty: the run's
 plots: true

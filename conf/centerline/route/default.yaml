@@ -14,6 +14,7 @@ tangent_w: 2.0               # branch and gap-end directions fitted over 2 w
 unpaired_cost: 2.5           # leaving a port unpaired at a crossing (theta^2 units) ...
 unpaired_len_w: 4.0          # ... times min(1, length / 4 w) for a short free stub
 max_pair_cost: 2.0           # pairs bending more (two turns of 57 deg) are never made
+ambiguous_cost: 1.0          # a second pairing within this of the best: paired as in the previous frame when clearly nearer
 bridge_gaps: true            # join pieces across gaps (occluders, a cable on top)
 max_gap_w: 30.0              # gap limits: length <= 30 w ...
 max_gap_frac: 0.7            # ... and <= 0.7 x the visible length of the two pieces
