@@ -102,11 +102,12 @@ def test_report_on_a_real_sweep_and_validation_run(outputs):
     exp = client.get_experiment_by_name("report")
     run = client.search_runs([exp.experiment_id])[0]
     assert run.info.status == "FINISHED"
-    assert run.data.metrics["n_sections"] == 6.0
+    assert run.data.metrics["n_sections"] == 7.0  # the landscape section included
     out = Path(run.data.tags["rodexp.report_dir"])
     assert out.parent == outputs / "reports" and str(out) in proc.stdout
     md = (out / "report.md").read_text()
-    for title in ("Table 2", "Servo diagnosis", "Table 4", "Fig. 1", "Fig. 6", "Fig. 2"):
+    for title in ("Table 2", "Servo diagnosis", "Landscape", "Table 4", "Fig. 1", "Fig. 6",
+                  "Fig. 2"):
         assert f"## {title}" in md
     failures = {r["estimator"]: r for r in _csv(out / "failures.csv")}
     assert set(failures) == {"r1", "bfgs"} and float(failures["r1"]["targets"]) == 2
