@@ -2,6 +2,10 @@
 
 J[:, i] = (f(c(r + h e_i)) - f(c(r - h e_i))) / (2 h), with c(r) the simulator's static
 centerline for grasped DOFs r (``SimBackend.equilibrium``) and f the features encoder.
+At a pose on the stretch limit (the QP controller keeps the end distance up to it exactly),
+one of r +- h e_i can be out of the rod's reach: that column is the one-sided difference
+from r towards the side that is not; neither side reachable is an InfeasibleCommandError
+naming the DOF.
 
 It is the reference no online estimator can beat: it measures how much of T1/T2 is due to
 estimating J rather than to the rod's nonlinearity over one step. It needs the simulator:
@@ -21,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from rodexp.interfaces import InfeasibleCommandError
 from rodexp.plugins.estimators.base import EstimatorBase
 from rodexp.plugins.estimators.updates import UpdateStatus
 
@@ -68,13 +73,30 @@ class Oracle(EstimatorBase):
         is_ang = np.asarray(b.dof_is_angular, dtype=bool)
         h = np.where(is_ang, self.cfg.h_rad, self.cfg.h_m)
         cols = []
+        s_0 = None
         for i in range(r.size):
             d = np.zeros_like(r)
             d[i] = h[i]
-            s_p = self._encode(b.equilibrium(b.ends_from_r(r + d)))
-            s_m = self._encode(b.equilibrium(b.ends_from_r(r - d)))
-            cols.append((s_p - s_m) / (2 * h[i]))
+            s_p, s_m = self._try_encode(b, r + d), self._try_encode(b, r - d)
+            if s_p is not None and s_m is not None:
+                cols.append((s_p - s_m) / (2 * h[i]))
+                continue
+            if s_p is None and s_m is None:
+                raise InfeasibleCommandError(
+                    f"estimator 'oracle': neither r + h nor r - h along "
+                    f"{b.dof_names[i]} (h = {h[i]:g}) is within the rod's reach at r = "
+                    f"{np.round(r, 6).tolist()}")
+            if s_0 is None:
+                s_0 = self._encode(b.equilibrium(b.ends_from_r(r)))
+            cols.append((s_p - s_0) / h[i] if s_p is not None else (s_0 - s_m) / h[i])
         return np.stack(cols, axis=1)
+
+    def _try_encode(self, b: Any, r: np.ndarray) -> np.ndarray | None:
+        """Features of the equilibrium at ``r``; None where the ends are out of reach."""
+        try:
+            return self._encode(b.equilibrium(b.ends_from_r(r)))
+        except InfeasibleCommandError:
+            return None
 
     def _encode(self, c: np.ndarray) -> np.ndarray:
         return np.asarray(self.features_.encode(np.asarray(c).reshape(1, -1))).reshape(-1)
