@@ -28,8 +28,9 @@ best validation loss is kept). The paper gives Adam at lr 1e-3 and no budget. ro
 the budget in **gradient steps**, not epochs (``steps`` = 4000 whatever the number of
 shapes; ``max_epochs`` an optional cap on passes over the data), because measured on the
 sim rod the error depends on the number of steps, not on the passes: with 50 epochs, 4,000
-shapes at batch 500 gave 400 steps and a DAE worse than PCA at p = 6 (0.0059 L against
-0.0039 L, paper_sim), while 4,000 steps reach 0.0010 L. The validation loss is evaluated
+shapes at batch 500 gave 400 steps and a DAE worse than PCA at p = 6 (0.0047 L against
+0.0041 L, paper_sim; 1.07 to 1.41 x PCA on all three layouts measured), while 4,000 steps
+reach 0.0012 L (0.20 to 0.28 x PCA; docs/features.md). The validation loss is evaluated
 every ``eval_every`` steps, so the patience (``patience`` evaluations without a better
 loss) is a fixed share of the budget at every data size, that is more epochs the fewer the
 shapes (the old per-epoch patience stopped fits of a few thousand shapes, and the noisier
@@ -41,15 +42,21 @@ BatchNorm variant in particular, after a few dozen steps). Learning rate ``lr_sc
 * ``cosine``: from ``lr`` to ``lr * lr_final_ratio`` over the ``steps``;
 * ``constant``: the paper's (with ``lr=0.001``).
 
-Measured (docs/features.md, 4,000 steps): plateau at 3e-3 beat cosine at 3e-3 by about 7 %
-in 4 of 5 cases and tied in the fifth; lr 1e-3 (the paper's) is 1.5 to 2 times worse at the
-same budget; batches of 250 are better per step but slower per sample on a CPU; hidden
-[128, 64] is faster and worse. ``history_`` holds per evaluation ``step``, ``epoch``
-(passes so far), ``lr``, ``train_loss`` (mean since the last evaluation) and ``val_loss``,
-and ``budget`` (:attr:`budget_`: steps planned and done, passes, the best step, and why the
-fit stopped: ``steps``, ``max_epochs``, ``patience`` or ``lr_min``). Deterministic for a
-given ``seed``: the torch RNG is seeded in a forked RNG state (the global state is left
-untouched) and torch runs on ``num_threads`` threads (1 by default) during fit.
+Measured (docs/features.md, 4,000 steps, 4,000 shapes): plateau and cosine at 3e-3 are
+within 10 % of each other (each better in 2 of 4 cases: paper_sim and dual_arm at p = 4, 6);
+the choice of plateau, and that lr 1e-3 (the paper's) is 1.5 to 2 times worse at the same
+budget, batches of 250 better per step but slower per sample on a CPU and hidden [128, 64]
+faster and worse, come from measurements made while choosing the defaults whose tables were
+not kept. The BatchNorm variant trains far better than before (paper_sim p = 4: 0.0034 m
+against 0.0138 m with the old 50 epochs, which stopped at epoch 40) but not as well as the
+plain one on paper_sim (3.4 x its error).
+
+``history_`` holds per evaluation ``step``, ``epoch`` (passes so far), ``lr``,
+``train_loss`` (mean since the last evaluation) and ``val_loss``, and ``budget``
+(:attr:`budget_`: steps planned and done, passes, the best step, and why the fit stopped:
+``steps``, ``max_epochs``, ``patience`` or ``lr_min``). Deterministic for a given ``seed``:
+the torch RNG is seeded in a forked RNG state (the global state is left untouched) and
+torch runs on ``num_threads`` threads (1 by default) during fit.
 
 Inference: after fit / load the weights are copied once into float64 NumPy arrays, with
 BatchNorm (eval mode) folded into the preceding linear layer and the normalisation folded

@@ -506,9 +506,9 @@ class ReportTask(Plugin):
         text = [
             "Landscape (`rodexp.plugins.features.landscape`, no servo run), on each target's "
             "straight path in r from the start pose: steerable = share of targets where the "
-            "feature error never rises AND the features' Gauss-Newton step moves the shape "
-            "within 60 degrees of the direction to c* at every pose; gn_cos = mean of the "
-            "smallest cosine on the path; monotone = share whose feature error never rises; "
+            "feature error never rises AND the features' Gauss-Newton step never moves the "
+            "shape away from c* (cos >= steer_cos, 0 by default) on the path; gn_cos = mean "
+            "of the smallest cosine on the path; monotone = share whose feature error never rises; "
             "monotone_c = the same for the shape error. Success if steerable: the servo's "
             "success rate on the targets predicted steerable, and on the others.", "",
             _md_table(header, rows, specs)]

@@ -28,7 +28,13 @@ reconstruction decode(encode(c)):
 * ``train_s`` (wall time of ``fit``; a throw-away warm-up fit on 64 shapes runs first so
   one-time imports are not counted), ``encode_ms`` / ``decode_ms`` (median time to encode one
   centerline (N, 2) / decode one s, batch of one, CPU, over ``timing_repeats`` calls),
-  ``n_train``, ``n_test``; for a DAE also ``train_loss`` / ``val_loss`` per epoch.
+  ``n_train``, ``n_test``; for a DAE also the curves ``train_loss`` / ``val_loss`` / ``lr``
+  at the gradient step of each evaluation, the budget used (``fit_steps``,
+  ``fit_steps_planned``, ``fit_epochs``, ``best_step``, ``best_epoch``,
+  ``fit_stopped_early``) and the reason the fit stopped (tag ``rodexp.fit_stop_reason``:
+  ``steps``, ``max_epochs``, ``patience`` or ``lr_min``);
+* ``landscape_*``: the feature-error landscape on ``landscape.n_pairs`` (start, target)
+  pairs of the run's backend (:mod:`rodexp.plugins.features.landscape`; 0 pairs skip it).
 
 Artifacts: ``model/`` = the plugin's own pickle-free file (``features.npz`` for PCA,
 ``features.pt`` for the DAE, read with ``weights_only=True``) and ``model/meta.json`` (format
@@ -197,7 +203,9 @@ class TrainFeaturesTask(Plugin):
                 "fit_epochs": float(budget["epochs"]),
                 "best_step": float(budget["best_step"]),
                 "best_epoch": float(budget["best_epoch"]),
-                "fit_stopped_early": float(budget["stop_reason"] == "patience"),
+                # before the planned steps: no better validation loss (patience) or the
+                # plateau schedule's lr at its floor (lr_min); the reason is the tag
+                "fit_stopped_early": float(budget["stop_reason"] in ("patience", "lr_min")),
             })
         out.update(self._landscape(ctx, features, dinfo, dmeta))
 

@@ -174,8 +174,10 @@ def test_dataset_by_run_id_and_fit_cache(outputs, dataset_file):
 
 
 def test_in_process_dataset_is_cached_and_dae_model_roundtrips(outputs):
+    # cosine (not the default plateau) so the logged lr curve visibly decays in 2 steps
     common = ["task.n_samples=400", "task.max_epochs=2", "features.progress=false",
-              "features.hidden=[32,16]", "features.eval_every=1", "task.landscape.n_pairs=3"]
+              "features.hidden=[32,16]", "features.eval_every=1", "task.landscape.n_pairs=3",
+              "features.lr_schedule=cosine"]
     a = _train(outputs, "dae_a", "features=dae", "features.p=2", *common)
     b = _train(outputs, "dae_b", "features=dae", "features.p=4", *common)
     ta = _client().get_run(a.run_id).data.tags
