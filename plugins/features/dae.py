@@ -61,7 +61,8 @@ torch runs on ``num_threads`` threads (1 by default) during fit.
 Inference: after fit / load the weights are copied once into float64 NumPy arrays, with
 BatchNorm (eval mode) folded into the preceding linear layer and the normalisation folded
 into the first encoder and last decoder layers, so ``encode`` / ``decode`` never call torch:
-one centerline (N = 100, default sizes) encodes in about 55 us (2-core machine under load).
+one centerline (N = 100, default sizes) encodes in 32 to 40 us (2-core machine at load
+averages 1 to 8; docs/features.md).
 The torch model stays available as ``model_`` (``encode_torch`` / ``decode_torch`` are the
 reference). torch is imported only inside fit, save and load, never at module import.
 """
