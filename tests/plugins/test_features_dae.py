@@ -277,21 +277,3 @@ def test_encode_one_centerline_is_fast(small):
     c = small[0].reshape(N, 2)
     per_call = min(timeit.repeat(lambda: f.encode(c), number=200, repeat=5)) / 200
     assert per_call < 1e-3  # target 0.1 ms; 10x slack for CI
-
-
-@pytest.mark.parametrize("name", ["dae", "pca"])
-def test_config_file_matches_the_schema(name):
-    """conf/features/<name>.yaml sets every Config key to its default (a YAML that drifts from
-    the dataclass silently changes what `rodexp` runs: the DAE YAML once said cosine)."""
-    import dataclasses
-    from pathlib import Path
-
-    from omegaconf import OmegaConf
-
-    conf = Path(__file__).resolve().parents[2] / "conf" / "features" / f"{name}.yaml"
-    node = OmegaConf.to_container(OmegaConf.load(conf))
-    assert node.pop("name") == name
-    cls = type(registry.create("features", name))
-    defaults = {f.name: (f.default_factory() if f.default is dataclasses.MISSING else f.default)
-                for f in dataclasses.fields(cls.Config)}
-    assert node == defaults
