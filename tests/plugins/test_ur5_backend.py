@@ -278,7 +278,12 @@ def test_real_cell_code_path_with_a_fake_ur_rtde(tmp_path, monkeypatch):
         np.testing.assert_allclose(obs.r, START, atol=1e-9)
         u = np.array([0.0004, 0.0, 0.004, 0.0, -0.0004, 0.0])  # at the speed limits
         obs = b.apply(u)
-        np.testing.assert_allclose(obs.info["u_applied"], u, atol=1e-4)  # wall-clock timing
+        # measured on the wall clock: the direction exactly, the length within the jitter of
+        # a shared machine (a CI run under load measured 0.0037 of the 0.004 rad commanded)
+        got = np.asarray(obs.info["u_applied"])
+        assert np.all(got[u == 0] == 0.0)
+        assert got @ u / (np.linalg.norm(got) * np.linalg.norm(u)) > 0.999
+        assert 0.75 < np.linalg.norm(got) / np.linalg.norm(u) < 1.25
         assert obs.image.shape == (48, 64, 3)
         from rodexp.plugins.backends.ur5 import RodLostError
 
