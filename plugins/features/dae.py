@@ -64,7 +64,9 @@ into the first encoder and last decoder layers, so ``encode`` / ``decode`` never
 one centerline (N = 100, default sizes) encodes in 32 to 40 us (2-core machine at load
 averages 1 to 8; docs/features.md).
 The torch model stays available as ``model_`` (``encode_torch`` / ``decode_torch`` are the
-reference). torch is imported only inside fit, save and load, never at module import.
+reference). torch is imported only inside fit, a ``.pt`` save or load, and ``model_`` after
+an ``.npz`` load (built on first use), never at module import: a saved ``.npz`` DAE (what the
+feature cache and ``train_features`` write) loads and encodes with NumPy alone.
 """
 
 from __future__ import annotations
@@ -85,7 +87,9 @@ from .serialization import (
     check_meta,
     check_shape,
     make_meta,
+    read_npz,
     read_torch,
+    save_npz,
     seal,
     verify_sha256,
 )
@@ -140,6 +144,41 @@ def fold_sequential(seq: Any) -> list[tuple[np.ndarray, np.ndarray, str]]:
         else:  # pragma: no cover - only the modules built below occur
             raise TypeError(f"cannot fold module {m!r}")
     return [(np.ascontiguousarray(W.T), b.copy(), act) for W, b, act in layers]
+
+
+#: BatchNorm1d's default eps, the one :meth:`DAEFeatures._build` uses
+BN_EPS = 1e-5
+
+
+def fold_state(state: dict[str, np.ndarray], hidden: list[int], batch_norm: bool,
+               ) -> tuple[list[tuple[np.ndarray, np.ndarray, str]],
+                          list[tuple[np.ndarray, np.ndarray, str]]]:
+    """NumPy layers (encoder, decoder) from a state_dict of the architecture that
+    :meth:`DAEFeatures._build` makes, BatchNorm folded in, as :func:`fold_sequential` does
+    for the torch modules, but without torch (a saved ``.npz`` DAE loads without it)."""
+    per_block = 3 if batch_norm else 2  # Linear [BN] ReLU
+
+    def part(prefix: str, n_blocks: int, last_act: str):
+        layers = []
+        for i in range(n_blocks + 1):
+            k = i * per_block
+            W = np.asarray(state[f"{prefix}.{k}.weight"], dtype=np.float64)
+            b = np.asarray(state[f"{prefix}.{k}.bias"], dtype=np.float64)
+            if i == n_blocks:
+                layers.append((np.ascontiguousarray(W.T), b.copy(), last_act))
+                break
+            if batch_norm:
+                g = np.asarray(state[f"{prefix}.{k + 1}.weight"], dtype=np.float64)
+                beta = np.asarray(state[f"{prefix}.{k + 1}.bias"], dtype=np.float64)
+                mu = np.asarray(state[f"{prefix}.{k + 1}.running_mean"], dtype=np.float64)
+                var = np.asarray(state[f"{prefix}.{k + 1}.running_var"], dtype=np.float64)
+                a = g / np.sqrt(var + BN_EPS)
+                W, b = W * a[:, None], a * (b - mu) + beta
+            layers.append((np.ascontiguousarray(W.T), b.copy(), "relu"))
+        return layers
+
+    n = len(hidden)
+    return part("encoder", n, "sigmoid"), part("decoder", n, "linear")
 
 
 def _sealed_arrays(state: dict[str, Any], mean: Any) -> dict[str, Any]:
@@ -261,6 +300,8 @@ class DAEFeatures(FeaturesBase):
                 raise ValueError(f"lr_factor must be in (0, 1), got {self.lr_factor}")
 
     n_points_: int | None = None
+    _model: Any = None  # the torch model (``model_``), built lazily after an .npz load
+    _state: dict[str, np.ndarray] | None = None  # its state_dict as arrays (.npz load)
 
     # -- model -----------------------------------------------------------------------------
     def _build(self, D: int) -> Any:
@@ -288,13 +329,34 @@ class DAEFeatures(FeaturesBase):
         dec.append(nn.Linear(d, D))
         return nn.ModuleDict({"encoder": nn.Sequential(*enc), "decoder": nn.Sequential(*dec)})
 
+    @property
+    def model_(self) -> Any:
+        """The torch model (eval mode). After loading an ``.npz`` file it is built from the
+        stored state_dict on first use (this imports torch); inference never needs it."""
+        if self._model is None and self._state is not None:
+            import torch
+
+            with torch.random.fork_rng(devices=[]):
+                model = self._build(2 * int(self.n_points_))
+            model.load_state_dict({k: torch.from_numpy(np.array(v))
+                                   for k, v in self._state.items()})
+            model.eval()
+            self._model = model
+        return self._model
+
+    @model_.setter
+    def model_(self, model: Any) -> None:
+        self._model = model
+
     def _set_model(self, model: Any, mean: np.ndarray, scale: float) -> None:
         model.eval()
         self.model_ = model
+        self._set_layers(fold_sequential(model["encoder"]), fold_sequential(model["decoder"]),
+                         mean, scale)
+
+    def _set_layers(self, enc: list, dec: list, mean: np.ndarray, scale: float) -> None:
         self.mean_ = np.ascontiguousarray(mean, dtype=np.float64)
         self.scale_ = float(scale)
-        enc = fold_sequential(model["encoder"])
-        dec = fold_sequential(model["decoder"])
         # fold the normalisation into the first and last layers (float64, no cancellation
         # worth speaking of): W (c - mean) / scale + b = (W / scale) c + (b - W mean / scale)
         Wt, b, act = enc[0]
@@ -477,19 +539,34 @@ class DAEFeatures(FeaturesBase):
 
     # -- files -----------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
-        """Write one torch file: JSON metadata, the state_dict and the normalisation, sealed
-        with the SHA-256 of that content (:func:`~.serialization.seal`).
+        """Write the model to one file, sealed with the SHA-256 of its content
+        (:func:`~.serialization.seal`): JSON metadata, the state_dict and the mean. Returns
+        the path.
 
-        Read back with :meth:`load` (``torch.load(..., weights_only=True)``). Returns the path.
-        """
-        import torch
+        * ``path`` ending in ``.pt``: a torch file, read with ``weights_only=True``;
+        * any other path (``.npz`` appended if missing): a pickle-free NumPy ``.npz``, read
+          **without torch** (:meth:`load` folds the layers with NumPy; the torch model is
+          built only if ``model_`` is used). The feature cache and ``train_features`` write
+          this form: a job that loads a cached DAE does not import torch (issue 17).
 
+        Both hold the same arrays under the same checksum (float32 tensors as arrays)."""
         self._check_fitted()
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         meta = make_meta("dae", self._config_dict(), n_points=self.n_points_, p=self.p,
                          scale=self.scale_, history=self.history_,
                          best_epoch=self.best_epoch_)
+        if path.suffix != ".pt":
+            if self._model is None:  # loaded from .npz and never built: the arrays read
+                state = {k: np.asarray(v) for k, v in (self._state or {}).items()}
+            else:
+                state = {k: v.detach().cpu().numpy()
+                         for k, v in self._model.state_dict().items()}
+            arrays = {**{f"state_dict/{k}": v for k, v in state.items()},
+                      "mean": np.asarray(self.mean_, dtype=np.float64)}
+            return save_npz(path, seal(meta, arrays), arrays)
+        import torch
+
         state = {k: v.detach().cpu() for k, v in self.model_.state_dict().items()}
         mean = torch.from_numpy(self.mean_.copy())
         meta = seal(meta, _sealed_arrays(state, mean))
@@ -499,9 +576,12 @@ class DAEFeatures(FeaturesBase):
 
     @classmethod
     def load(cls, path: str | Path) -> DAEFeatures:
-        """Read a file written by :meth:`save` with ``weights_only=True``; checks format,
-        version, every tensor's shape against the architecture in the file's config, and the
-        checksum (FeaturesFileError naming the file)."""
+        """Read a file written by :meth:`save` (``.npz``: NumPy only; otherwise a torch
+        file, ``weights_only=True``); checks format, version, every array's shape against
+        the architecture in the file's config, and the checksum (FeaturesFileError naming
+        the file)."""
+        if Path(path).suffix == ".npz":
+            return cls._load_npz(path)
         import torch
 
         payload = read_torch(path)
@@ -517,21 +597,67 @@ class DAEFeatures(FeaturesBase):
         check_shape("mean", mean, (2 * N,), path)
         with torch.random.fork_rng(devices=[]):
             model = obj._build(2 * N)
-        expected = model.state_dict()
+        expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+        obj._check_state(state, expected, path)
+        verify_sha256(meta, _sealed_arrays(state, mean), path)
+        model.load_state_dict(state)
+        obj._set_meta(meta)
+        obj._set_model(model, mean.double().numpy(), float(meta["scale"]))
+        return obj
+
+    @classmethod
+    def _load_npz(cls, path: str | Path) -> DAEFeatures:
+        meta, arrays = read_npz(path)
+        check_meta(meta, "dae", path)
+        obj = cls(**meta["config"])
+        N = int(meta["n_points"])
+        if int(meta["p"]) != obj.p:
+            raise FeaturesFileError(f"{path}: metadata says p = {meta['p']}, config {obj.p}")
+        if "mean" not in arrays:
+            raise FeaturesFileError(f"{path}: 'mean' is missing")
+        check_shape("mean", arrays["mean"], (2 * N,), path)
+        state = {k[len("state_dict/"):]: v for k, v in arrays.items()
+                 if k.startswith("state_dict/")}
+        obj._check_state(state, obj._state_shapes(2 * N), path)
+        verify_sha256(meta, arrays, path)
+        obj._set_meta(meta)
+        enc, dec = fold_state(state, [int(h) for h in obj.cfg.hidden], obj.cfg.batch_norm)
+        obj._state = state
+        obj._set_layers(enc, dec, arrays["mean"], float(meta["scale"]))
+        return obj
+
+    def _state_shapes(self, D: int) -> dict[str, tuple[int, ...]]:
+        """The state_dict shapes of :meth:`_build` (``D = 2N``), without torch."""
+        dims_enc = [D, *[int(h) for h in self.cfg.hidden], self.p]
+        dims_dec = dims_enc[::-1]
+        per_block = 3 if self.cfg.batch_norm else 2
+        shapes: dict[str, tuple[int, ...]] = {}
+        for prefix, dims in (("encoder", dims_enc), ("decoder", dims_dec)):
+            for i in range(len(dims) - 1):
+                k = i * per_block
+                shapes[f"{prefix}.{k}.weight"] = (dims[i + 1], dims[i])
+                shapes[f"{prefix}.{k}.bias"] = (dims[i + 1],)
+                if self.cfg.batch_norm and i < len(dims) - 2:
+                    for name in ("weight", "bias", "running_mean", "running_var"):
+                        shapes[f"{prefix}.{k + 1}.{name}"] = (dims[i + 1],)
+                    shapes[f"{prefix}.{k + 1}.num_batches_tracked"] = ()
+        return shapes
+
+    def _check_state(self, state: Any, expected: dict[str, tuple[int, ...]], path: Any) -> None:
+        if not isinstance(state, dict):
+            raise FeaturesFileError(f"{path}: 'state_dict' is missing")
         missing = sorted(set(expected) - set(state))
         extra = sorted(set(state) - set(expected))
         if missing or extra:
             raise FeaturesFileError(
                 f"{path}: state_dict does not match the configured architecture "
-                f"(hidden = {obj.cfg.hidden}, batch_norm = {obj.cfg.batch_norm}); "
+                f"(hidden = {self.cfg.hidden}, batch_norm = {self.cfg.batch_norm}); "
                 f"missing: {missing or 'none'}, unexpected: {extra or 'none'}"
             )
-        for key, ref in expected.items():
-            check_shape(key, state[key], tuple(ref.shape), path)
-        verify_sha256(meta, _sealed_arrays(state, mean), path)
-        model.load_state_dict(state)
-        obj.history_ = meta.get("history", {"train_loss": [], "val_loss": []})
-        obj.best_epoch_ = meta.get("best_epoch", -1)
-        obj.fit_seconds_ = float("nan")
-        obj._set_model(model, mean.double().numpy(), float(meta["scale"]))
-        return obj
+        for key, shape in expected.items():
+            check_shape(key, state[key], shape, path)
+
+    def _set_meta(self, meta: dict[str, Any]) -> None:
+        self.history_ = meta.get("history", {"train_loss": [], "val_loss": []})
+        self.best_epoch_ = meta.get("best_epoch", -1)
+        self.fit_seconds_ = float("nan")

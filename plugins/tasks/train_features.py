@@ -37,7 +37,7 @@ reconstruction decode(encode(c)):
   pairs of the run's backend (:mod:`rodexp.plugins.features.landscape`; 0 pairs skip it).
 
 Artifacts: ``model/`` = the plugin's own pickle-free file (``features.npz`` for PCA,
-``features.pt`` for the DAE, read with ``weights_only=True``) and ``model/meta.json`` (format
+``features.npz`` for the DAE too: its state_dict as arrays, loaded without torch) and ``model/meta.json`` (format
 ``rodexp.trained_features``: the features config, the dataset reference, its SHA-256, the
 split and the metrics); ``plots/reconstructions.png`` (``n_plot`` test shapes with their
 reconstructions) and, for a DAE, ``plots/training_history.png``. Reuse the model elsewhere with

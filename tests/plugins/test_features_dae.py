@@ -277,3 +277,57 @@ def test_encode_one_centerline_is_fast(small):
     c = small[0].reshape(N, 2)
     per_call = min(timeit.repeat(lambda: f.encode(c), number=200, repeat=5)) / 200
     assert per_call < 1e-3  # target 0.1 ms; 10x slack for CI
+
+
+@pytest.mark.parametrize("bn", [True, False])
+def test_npz_file_loads_without_torch_and_encodes_the_same(small, quick_bn, tmp_path, bn):
+    """The .npz form (what the feature cache and train_features write) folds the layers with
+    NumPy: a job loading a cached DAE does not import torch (issue 17: 2.1 s of a warm job)."""
+    import subprocess
+    import sys
+
+    f = quick_bn if bn else DAEFeatures(p=3, **QUICK).fit(small)
+    path = f.save(tmp_path / "dae")
+    assert path.suffix == ".npz"
+    code = (
+        "import sys, numpy as np\n"
+        "from rodexp.plugins.features.dae import DAEFeatures\n"
+        f"g = DAEFeatures.load({str(path)!r})\n"
+        f"C = np.load({str(tmp_path / 'C.npy')!r})\n"
+        f"np.save({str(tmp_path / 'S.npy')!r}, g.encode(C))\n"
+        f"np.save({str(tmp_path / 'R.npy')!r}, g.decode(g.encode(C)))\n"
+        "print('torch' in sys.modules)\n"
+    )
+    np.save(tmp_path / "C.npy", small[:50])
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out[-1] == "False"  # torch never imported
+    # the same float64 folding as after a torch load: equal to rounding
+    np.testing.assert_allclose(np.load(tmp_path / "S.npy"), f.encode(small[:50]),
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.load(tmp_path / "R.npy"), f.decode(f.encode(small[:50])),
+                               rtol=0, atol=1e-10)
+    # the torch model is built on demand and agrees; saving again gives the same checksum
+    g = DAEFeatures.load(path)
+    np.testing.assert_allclose(g.encode_torch(small[:20]), f.encode_torch(small[:20]),
+                               atol=1e-6)
+    again = g.save(tmp_path / "again")
+    assert json.loads(str(np.load(again)["meta"]))["sha256"] == \
+        json.loads(str(np.load(path)["meta"]))["sha256"]
+    assert g.history_ == f.history_
+
+
+def test_npz_file_checks_shape_and_checksum(quick_bn, tmp_path):
+    path = quick_bn.save(tmp_path / "dae.npz")
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    bad = dict(arrays)
+    bad["state_dict/encoder.0.weight"] = np.zeros((64, 2 * N - 2), np.float32)
+    np.savez(tmp_path / "shape.npz", **bad)
+    with pytest.raises(FeaturesFileError, match=r"'encoder.0.weight' has shape \(64, 98\)"):
+        DAEFeatures.load(tmp_path / "shape.npz")
+    edited = dict(arrays)
+    edited["state_dict/decoder.0.bias"] = arrays["state_dict/decoder.0.bias"] + 1e-3
+    np.savez(tmp_path / "edited.npz", **edited)
+    with pytest.raises(FeaturesFileError, match="checksum mismatch"):
+        DAEFeatures.load(tmp_path / "edited.npz")

@@ -199,7 +199,7 @@ def test_in_process_dataset_is_cached_and_dae_model_roundtrips(outputs):
     assert np.isfinite(b.out["landscape_rank_corr"]) and b.out["landscape_rise"] >= 0
 
     names = {x.path for x in _client().list_artifacts(b.run_id, "model")}
-    assert "model/features.pt" in names
+    assert "model/features.npz" in names  # the torch-free form
     plots = {x.path for x in _client().list_artifacts(b.run_id, "plots")}
     assert "plots/training_history.png" in plots
     # loss curves and the learning rate at every evaluation, by gradient step
@@ -210,7 +210,7 @@ def test_in_process_dataset_is_cached_and_dae_model_roundtrips(outputs):
     assert lrs[0] > lrs[-1] == pytest.approx(0.003 * 0.01)  # cosine decay
 
     loaded, info = artifacts.load_model_ref(b.run_id, outputs / "cache")
-    local = registry.get_class("features", "dae").load(b.ctx.run_dir / "model" / "features.pt")
+    local = registry.get_class("features", "dae").load(b.ctx.run_dir / "model" / "features.npz")
     npz = Path(info["meta"]["dataset"]["path"])
     C = load_dataset(npz)[0].reshape(400, -1)
     np.testing.assert_array_equal(loaded.encode(C[:20]), local.encode(C[:20]))
