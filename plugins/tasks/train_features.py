@@ -36,8 +36,8 @@ reconstruction decode(encode(c)):
 * ``landscape_*``: the feature-error landscape on ``landscape.n_pairs`` (start, target)
   pairs of the run's backend (:mod:`rodexp.plugins.features.landscape`; 0 pairs skip it).
 
-Artifacts: ``model/`` = the plugin's own pickle-free file (``features.npz`` for PCA,
-``features.npz`` for the DAE too: its state_dict as arrays, loaded without torch) and ``model/meta.json`` (format
+Artifacts: ``model/`` = the plugin's own pickle-free file (``features.npz``; for the DAE its
+state_dict as arrays, loaded without torch) and ``model/meta.json`` (format
 ``rodexp.trained_features``: the features config, the dataset reference, its SHA-256, the
 split and the metrics); ``plots/reconstructions.png`` (``n_plot`` test shapes with their
 reconstructions) and, for a DAE, ``plots/training_history.png``. Reuse the model elsewhere with
