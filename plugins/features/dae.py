@@ -118,34 +118,6 @@ def mlp_forward(x: np.ndarray, layers: list[tuple[np.ndarray, np.ndarray, str]])
     return x
 
 
-def fold_sequential(seq: Any) -> list[tuple[np.ndarray, np.ndarray, str]]:
-    """Turn an eval-mode ``nn.Sequential`` of Linear / BatchNorm1d / ReLU / Sigmoid into
-    NumPy layers, folding each BatchNorm into the linear layer before it (float64)."""
-    import torch.nn as nn
-
-    layers: list[list[Any]] = []
-    for m in seq:
-        if isinstance(m, nn.Linear):
-            W = m.weight.detach().double().numpy()
-            b = m.bias.detach().double().numpy()
-            layers.append([W, b, "linear"])
-        elif isinstance(m, nn.BatchNorm1d):
-            W, b, _ = layers[-1]
-            a = m.weight.detach().double().numpy() / np.sqrt(
-                m.running_var.detach().double().numpy() + m.eps
-            )
-            mu = m.running_mean.detach().double().numpy()
-            layers[-1][0] = W * a[:, None]
-            layers[-1][1] = a * (b - mu) + m.bias.detach().double().numpy()
-        elif isinstance(m, nn.ReLU):
-            layers[-1][2] = "relu"
-        elif isinstance(m, nn.Sigmoid):
-            layers[-1][2] = "sigmoid"
-        else:  # pragma: no cover - only the modules built below occur
-            raise TypeError(f"cannot fold module {m!r}")
-    return [(np.ascontiguousarray(W.T), b.copy(), act) for W, b, act in layers]
-
-
 #: BatchNorm1d's default eps, the one :meth:`DAEFeatures._build` uses
 BN_EPS = 1e-5
 
@@ -153,9 +125,10 @@ BN_EPS = 1e-5
 def fold_state(state: dict[str, np.ndarray], hidden: list[int], batch_norm: bool,
                ) -> tuple[list[tuple[np.ndarray, np.ndarray, str]],
                           list[tuple[np.ndarray, np.ndarray, str]]]:
-    """NumPy layers (encoder, decoder) from a state_dict of the architecture that
-    :meth:`DAEFeatures._build` makes, BatchNorm folded in, as :func:`fold_sequential` does
-    for the torch modules, but without torch (a saved ``.npz`` DAE loads without it)."""
+    """NumPy layers (encoder, decoder) from a state_dict (arrays) of the architecture that
+    :meth:`DAEFeatures._build` makes: float64 ``(W^T, b, activation)`` per linear layer, each
+    BatchNorm (eval mode) folded into the linear layer before it. Needs no torch, so a saved
+    ``.npz`` DAE loads without it; a fitted or ``.pt``-loaded model is folded the same way."""
     per_block = 3 if batch_norm else 2  # Linear [BN] ReLU
 
     def part(prefix: str, n_blocks: int, last_act: str):
@@ -351,8 +324,9 @@ class DAEFeatures(FeaturesBase):
     def _set_model(self, model: Any, mean: np.ndarray, scale: float) -> None:
         model.eval()
         self.model_ = model
-        self._set_layers(fold_sequential(model["encoder"]), fold_sequential(model["decoder"]),
-                         mean, scale)
+        state = {k: v.detach().cpu().numpy() for k, v in model.state_dict().items()}
+        enc, dec = fold_state(state, [int(h) for h in self.cfg.hidden], self.cfg.batch_norm)
+        self._set_layers(enc, dec, mean, scale)
 
     def _set_layers(self, enc: list, dec: list, mean: np.ndarray, scale: float) -> None:
         self.mean_ = np.ascontiguousarray(mean, dtype=np.float64)
@@ -595,11 +569,10 @@ class DAEFeatures(FeaturesBase):
         if not isinstance(state, dict) or mean is None:
             raise FeaturesFileError(f"{path}: 'state_dict' or 'mean' is missing")
         check_shape("mean", mean, (2 * N,), path)
+        obj._check_state(state, obj._state_shapes(2 * N), path)
+        verify_sha256(meta, _sealed_arrays(state, mean), path)
         with torch.random.fork_rng(devices=[]):
             model = obj._build(2 * N)
-        expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
-        obj._check_state(state, expected, path)
-        verify_sha256(meta, _sealed_arrays(state, mean), path)
         model.load_state_dict(state)
         obj._set_meta(meta)
         obj._set_model(model, mean.double().numpy(), float(meta["scale"]))

@@ -29,6 +29,7 @@ centerlines, T3 is in pixels and convergence is ``tol_px`` RMS per point.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -87,25 +88,12 @@ class DeformConfig:
             raise ValueError(f"difficulty_edges must be increasing values > 0, got {e}")
 
     def servo_config(self, rod_length_m: float, camera: bool = False) -> loop.ServoConfig:
-        return loop.ServoConfig(
-            max_steps=self.max_steps,
-            tol=self.tol_px if camera else self.tol_rel * rod_length_m,
-            max_linear_step_m=self.max_linear_step_m,
-            max_angular_step_rad=self.max_angular_step_rad,
-            saturation=self.saturation,
-            jacobian_init=self.jacobian_init,
-            on_bad_observation=self.on_bad_observation,
-            max_bad_frames=self.max_bad_frames,
-            divergence_ratio=self.divergence_ratio,
-            divergence_patience=self.divergence_patience,
-            max_estimator_resets=self.max_estimator_resets,
-            explore_after_plan=self.explore_after_plan,
-            revert_bad_plan=self.revert_bad_plan,
-            plan_accept_ratio=self.plan_accept_ratio,
-            refine=self.refine,
-            refine_window=self.refine_window,
-            refine_u_rel=self.refine_u_rel,
-        )
+        """The loop's settings: every ServoConfig field by name from this config, and the
+        tolerance in the observation's units (px with a camera, else tol_rel x L in m)."""
+        shared = {f.name: getattr(self, f.name) for f in dataclasses.fields(loop.ServoConfig)
+                  if f.name != "tol"}
+        return loop.ServoConfig(tol=self.tol_px if camera else self.tol_rel * rod_length_m,
+                                **shared)
 
 
 @dataclass

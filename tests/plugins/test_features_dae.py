@@ -13,7 +13,7 @@ from rodexp import registry
 from rodexp.plugins.features.dae import (
     DAEFeatures,
     Plateau,
-    fold_sequential,
+    fold_state,
     lr_at,
     mlp_forward,
     step_budget,
@@ -93,8 +93,10 @@ def test_numpy_fast_path_matches_torch_on_random_weights(batch_norm):
     with torch.no_grad():
         s_ref = model["encoder"](x)
         c_ref = model["decoder"](s_ref)
-    s = mlp_forward(x.double().numpy(), fold_sequential(model["encoder"]))
-    c = mlp_forward(s_ref.double().numpy(), fold_sequential(model["decoder"]))
+    enc, dec = fold_state({k: v.numpy() for k, v in model.state_dict().items()}, [32, 16],
+                          batch_norm)
+    s = mlp_forward(x.double().numpy(), enc)
+    c = mlp_forward(s_ref.double().numpy(), dec)
     np.testing.assert_allclose(s, s_ref.numpy(), atol=1e-5)
     np.testing.assert_allclose(c, c_ref.numpy(), atol=1e-5)
 
