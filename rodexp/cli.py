@@ -75,11 +75,19 @@ _configs_registered = False
 
 
 def _register_plugin_configs() -> None:
-    """Make every registered plugin selectable as ``kind=name``, also those shipped by
-    third-party packages without a YAML file: their config node is the plugin's schema."""
-    import dataclasses
+    """Store every registered plugin's schema in Hydra's ConfigStore: the dataclass is the one
+    source of its defaults.
 
+    * ``schema/<kind>/<name>``: the ``Config`` dataclass's defaults (nested blocks included)
+      plus ``name``. A plugin's YAML (``conf/<kind>/<name>.yaml``) starts from it with
+      ``defaults: [/schema/<kind>/<name>@_here_, _self_]`` and carries comments only.
+    * ``<kind>/<name>``, for plugins without a YAML (third-party packages, the planners): the
+      same node, so that ``kind=name`` selects them.
+    The nodes are plain (untyped) mappings: values are checked when the job validates its
+    config (``registry.validate_params``), with errors that name the key and what is allowed.
+    """
     from hydra.core.config_store import ConfigStore
+    from omegaconf import OmegaConf
 
     global _configs_registered
     if _configs_registered:
@@ -89,8 +97,6 @@ def _register_plugin_configs() -> None:
     root = Path(str(resources.files("rodexp.conf"))).resolve()
     for kind in GROUPS:
         for name in registry.available(kind):
-            if (root / kind / f"{name}.yaml").exists():
-                continue
             try:
                 schema = registry.config_schema(kind, name)
             except registry.RegistryError as exc:
@@ -98,12 +104,10 @@ def _register_plugin_configs() -> None:
                 continue
             node: dict[str, Any] = {"name": name}
             if schema is not None:
-                for f in dataclasses.fields(schema):
-                    if f.default is not dataclasses.MISSING:
-                        node[f.name] = f.default
-                    elif f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
-                        node[f.name] = f.default_factory()  # type: ignore[misc]
-            cs.store(group=kind, name=name, node=node)
+                node.update(OmegaConf.to_container(OmegaConf.structured(schema)))
+            cs.store(group=f"schema/{kind}", name=name, node=node)
+            if not (root / kind / f"{name}.yaml").exists():
+                cs.store(group=kind, name=name, node=node)
 
 
 def top_level_keys() -> list[str]:

@@ -3,7 +3,8 @@
 ``seed=k`` adds k to each of the seeds in :data:`SEEDED` that the run's config has: the
 random motion the features are fitted on (``task.fit.seed``), the features' own seed (the
 DAE's initial weights, ``features.seed``), the mixed exploratory moves of J_0
-(``task.jacobian_init.seed``), the sim camera's noise (``backend.camera.seed``) and the
+(``task.servo.jacobian_init.seed`` in ``deform``, ``task.jacobian_init.seed`` in
+``validate_jacobian``), the sim camera's noise (``backend.camera.seed``) and the
 simulated UR5 cell's arm noise (``backend.sim.seed``). ``seed=0`` (the default) changes
 nothing. The shift is made on the config before the run starts, so MLflow's params are the
 seeds that ran. The targets do not move with it (``task.target_seed``): every seed of a
@@ -16,8 +17,8 @@ from __future__ import annotations
 
 from typing import Any
 
-SEEDED = ("task.fit.seed", "task.jacobian_init.seed", "features.seed", "backend.camera.seed",
-          "backend.sim.seed")
+SEEDED = ("task.fit.seed", "task.servo.jacobian_init.seed", "task.jacobian_init.seed",
+          "features.seed", "backend.camera.seed", "backend.sim.seed")
 
 
 def apply_run_seed(cfg: Any) -> dict[str, int]:

@@ -91,9 +91,8 @@ def _same(a, b) -> bool:
 
 
 def test_yaml_values_are_the_schema_defaults():
-    """The YAML of a plugin restates its dataclass's defaults (for the comments): the values
-    must agree, nested blocks included (conf/features/dae.yaml once said cosine while the
-    DAE's default was plateau)."""
+    """What a plugin's YAML composes to is its dataclass's defaults, nested blocks included
+    (conf/features/dae.yaml once said cosine while the DAE's default was plateau)."""
     import dataclasses
 
     from omegaconf import OmegaConf
@@ -107,6 +106,38 @@ def test_yaml_values_are_the_schema_defaults():
             defaults = dataclasses.asdict(schema())
             wrong = {k: (node[k], v) for k, v in defaults.items() if not _same(node[k], v)}
             assert not wrong, f"conf/{group}/{option}.yaml (yaml, dataclass): {wrong}"
+
+
+@pytest.mark.parametrize("group,option", [(g, o) for g in GROUPS for o in _options(g)])
+def test_plugin_yaml_restates_no_default(group, option):
+    """The dataclass is the one source of a default: a plugin's YAML starts from its schema
+    node (``/schema/<group>/<name>@_here_``, stored from the dataclass) and carries comments
+    and nested config groups only, no values."""
+    import yaml
+
+    text = (CONF / group / f"{option}.yaml").read_text()
+    data = yaml.safe_load(text) or {}
+    assert set(data) == {"defaults"}, f"conf/{group}/{option}.yaml sets {set(data) - {'defaults'}}"
+    entries = data["defaults"]
+    assert entries[0] == f"/schema/{group}/{option}@_here_", entries
+    assert "_self_" in entries
+
+
+def test_schema_nodes_are_the_dataclass_defaults():
+    """The stored schema node is the dataclass (name added): what every YAML starts from."""
+    from hydra.core.config_store import ConfigStore
+    from omegaconf import OmegaConf
+
+    cli.conf_dir()
+    repo = ConfigStore.instance().repo
+    for group in GROUPS:
+        for name in registry.available(group):
+            schema = registry.config_schema(group, name)
+            node = repo["schema"][group][f"{name}.yaml"].node
+            expected = {"name": name}
+            if schema is not None:
+                expected.update(OmegaConf.to_container(OmegaConf.structured(schema)))
+            assert OmegaConf.to_container(node) == expected, (group, name)
 
 
 @pytest.mark.parametrize("experiment", sorted(p.stem for p in (CONF / "experiment").glob("*.yaml")))

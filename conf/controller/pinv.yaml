@@ -1,4 +1,6 @@
 # Damped pseudo-inverse servo u = gain * J^+ e, for comparison with the MPC.
-name: pinv
-gain: 0.5
-damping: 1.0e-3
+# Defaults: DampedPinvConfig (rodexp.plugins.controllers.mpc), the one source;
+# `rodexp controller=pinv --cfg job` prints the composed values.
+defaults:
+  - /schema/controller/pinv@_here_
+  - _self_

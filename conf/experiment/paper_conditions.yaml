@@ -25,7 +25,7 @@ hydra:
       estimator: r1,sr1,dfp,bfgs,oracle
       # the paper's J0 (exploratory moves) and a poor one (identity), which the estimator
       # must correct online: the harder case
-      task.jacobian_init.method: explore,identity
+      task.servo.jacobian_init.method: explore,identity
 
 backend:
   layout: paper_sim
@@ -37,4 +37,5 @@ controller:
 task:
   n_targets: 100
   target_seed: 2021
-  max_linear_step_m: 1.0      # does not bind: the controller's gain sets the step
+  servo:
+    max_linear_step_m: 1.0    # does not bind: the controller's gain sets the step

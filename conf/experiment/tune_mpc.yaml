@@ -28,7 +28,8 @@ features:
 task:
   n_targets: 20
   target_seed: 7
-  max_steps: 300
+  servo:
+    max_steps: 300
   plots: false
 
 hydra:

@@ -4,19 +4,19 @@
 # Logs extract_ms, centerline_error_px (first extractor, clean frames), extract_ms_<name>,
 # ..._<name>_<level>, real_<measure>_<name>, gaps_<measure>_<name>; artifact
 # bench_centerline.md with the paper's Table 4 and mBEST's published figures beside ours.
-name: bench_centerline
-extractors: [som, kmeans, thinning]
-n_frames: 20                  # rod shapes (the same at every level)
-difficulties: [clean, noise, blur_light, clutter, occlusion, crossed, noise50, clutter100, occlusion30, noise100, noise150, occlusion90, clutter500]
-layouts: [paper_sim, dual_arm]
-seed: null                    # null: the run's seed
-n_points: 50                  # N, as in the paper's experiment
-warmup: 2
-single_thread: true           # BLAS / OpenMP / OpenCV on one thread while timing
-wrong_px: 5.0                 # an accepted centerline with a larger RMS ordered error counts as wrong
-real_data_dir: ""             # "": $RODEXP_SHARED_DIR/data/mbest_s1, else <repo>/../shared/data/mbest_s1
-real_max_images: 100          # 0: skip the real photographs
-real_n_points: 200            # points per real centerline (issue 20's coverage measure)
-coverage_px: 3.0              # skeleton pixels within 3 px of the path count as covered
-gap_cables: 2                 # other cables laid over each real mask for the gap masks (0: none)
-plots: true
+# Defaults: BenchCenterlineConfig (rodexp.plugins.tasks.bench_centerline), the one source;
+# `rodexp task=bench_centerline --cfg job` prints the composed values.
+defaults:
+  - /schema/task/bench_centerline@_here_
+  - _self_
+
+# n_frames: rod shapes (the same at every level)
+# seed: null: the run's seed
+# n_points: N, as in the paper's experiment
+# single_thread: BLAS / OpenMP / OpenCV on one thread while timing
+# wrong_px: an accepted centerline with a larger RMS ordered error counts as wrong
+# real_data_dir: "": $RODEXP_SHARED_DIR/data/mbest_s1, else <repo>/../shared/data/mbest_s1
+# real_max_images: 0: skip the real photographs
+# real_n_points: points per real centerline (issue 20's coverage measure)
+# coverage_px: skeleton pixels within 3 px of the path count as covered
+# gap_cables: other cables laid over each real mask for the gap masks (0: none)

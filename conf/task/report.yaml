@@ -5,13 +5,11 @@
 # Which runs: sweep_dir or parent_run_ids (those sweeps' jobs), else filter (an MLflow filter,
 # e.g. "tags.rodexp.sweep_id = '<id>'"), else selection: latest_sweep (per experiment the
 # newest sweep, or the newest stand-alone run of each configuration if newer) | latest | all.
-name: report
-experiments: [deform, validate_jacobian, train_features, bench_centerline]
-sweep_dir: ""
-parent_run_ids: []
-filter: ""
-selection: latest_sweep
-output_dir: ""          # "": ${paths.output_root}/reports/<timestamp>
-tracking_uri: ""        # "": the same store as this run (MLFLOW_TRACKING_URI or outputs/mlflow.db)
-max_runs: 5000
-plots: true
+# Defaults: ReportConfig (rodexp.plugins.tasks.report), the one source;
+# `rodexp task=report --cfg job` prints the composed values.
+defaults:
+  - /schema/task/report@_here_
+  - _self_
+
+# output_dir: "": ${paths.output_root}/reports/<timestamp>
+# tracking_uri: "": the same store as this run (MLFLOW_TRACKING_URI or outputs/mlflow.db)

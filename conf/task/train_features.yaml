@@ -6,27 +6,22 @@
 # train_loss / val_loss / lr per gradient step) and landscape_* (the feature-error landscape).
 # Artifacts: model/ (the plugin's pickle-free file + meta.json), plots/. Reuse the model with
 # task.fit.model=<this run's id> in deform / validate_jacobian.
-name: train_features
-dataset: ""           # .npz from generate | runs:/<run_id> | <run_id> | "": generate in-process
-n_samples: 10000      # in-process generation only (cached under outputs/cache/datasets/<hash>)
-gen_mode: targets     # targets | walk, as task generate
-step_m: 0.01
-step_rad: 0.05
-seed: null            # data seed; null: the run's seed
-n_test: 200           # held-out test shapes (the paper's 200)
-split_seed: 0
-steps: null           # set: overrides features.steps (DAE: gradient steps); ignored by others
-max_epochs: null      # set: overrides features.max_epochs (DAE: a cap on passes over the data)
-n_plot: 4
-timing_repeats: 300
-plots: true
-landscape:            # the feature-error landscape on straight (start, target) paths of the
+# Defaults: TrainFeaturesConfig (rodexp.plugins.tasks.train_features), the one source;
+# `rodexp task=train_features --cfg job` prints the composed values.
+defaults:
+  - /schema/task/train_features@_here_
+  - _self_
+
+# dataset: .npz from generate | runs:/<run_id> | <run_id> | "": generate in-process
+# n_samples: in-process generation only (cached under outputs/cache/datasets/<hash>)
+# gen_mode: targets | walk, as task generate
+# seed: data seed; null: the run's seed
+# n_test: held-out test shapes (the paper's 200)
+# steps: set: overrides features.steps (DAE: gradient steps); ignored by others
+# max_epochs: set: overrides features.max_epochs (DAE: a cap on passes over the data)
+# landscape: the feature-error landscape on straight (start, target) paths of the
                       # run's backend (plugins/features/landscape.py); n_pairs: 0 skips it
-  n_pairs: 100        # pairs drawn as deform draws its targets (start pose -> target pose)
-  seed: 2021          # = the Table 2 presets' task.target_seed
-  min_change_rel: 0.03
-  max_linear_step_m: 0.01
-  max_angular_step_rad: 0.1
-  min_points: 10
-  rise_tol: 0.001     # a rise below this x the starting feature error is noise
-  steer_cos: 0.0      # steering: cos(shape change of the features' GN step, c* - c) >= this (0: never away)
+#   n_pairs: pairs drawn as deform draws its targets (start pose -> target pose)
+#   seed: = the Table 2 presets' task.target_seed
+#   rise_tol: a rise below this x the starting feature error is noise
+#   steer_cos: steering: cos(shape change of the features' GN step, c* - c) >= this (0: never away)

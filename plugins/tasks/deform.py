@@ -38,6 +38,7 @@ import numpy as np
 
 from rodexp import diagnosis, loop, metrics
 from rodexp.interfaces import Plugin
+from rodexp.plugins.tasks import paper
 from rodexp.plugins.tasks.common import (
     FitSettings,
     fitted_features,
@@ -46,29 +47,26 @@ from rodexp.plugins.tasks.common import (
 )
 
 
+#: flat ``task.<key>`` names of the loop's settings before they moved under ``task.servo``
+MOVED_TO_SERVO = tuple(f.name for f in dataclasses.fields(loop.ServoConfig) if f.name != "tol")
+
+
 @dataclass
 class DeformConfig:
+    """The task's own settings, and the loop's under ``servo`` (``loop.ServoConfig``: its
+    defaults and their meaning are written there, once).
+
+    tol_rel / tol_px: convergence when the RMS point error is at most ``tol_rel`` x rod length
+      (``tol_px`` pixels with a camera); the loop's ``servo.tol`` is derived from them, in the
+      observation's units, and is not set by hand.
+    """
+
     n_targets: int = 1
     target_seed: int = 0
     target_min_change_rel: float = 0.03
     tol_rel: float = 0.004
     tol_px: float = 1.5
-    max_steps: int = 300
-    max_linear_step_m: float = 0.01
-    max_angular_step_rad: float = 0.1
-    saturation: str = "scale"
-    jacobian_init: loop.JacobianInit = field(default_factory=loop.JacobianInit)
-    on_bad_observation: str = "hold"
-    max_bad_frames: int = 10
-    divergence_ratio: float = 20.0
-    divergence_patience: int = 3
-    max_estimator_resets: int = 5
-    explore_after_plan: bool = True
-    revert_bad_plan: bool = True
-    plan_accept_ratio: float = 0.5
-    refine: str = "none"
-    refine_window: int = 10
-    refine_u_rel: float = 0.05
+    servo: loop.ServoConfig = field(default_factory=loop.ServoConfig)
     fit: FitSettings = field(default_factory=FitSettings)
     diagnosis: diagnosis.DiagnosisConfig = field(default_factory=diagnosis.DiagnosisConfig)
     difficulty_edges: list[float] = field(default_factory=lambda: [0.1, 0.2, 0.4])
@@ -79,21 +77,22 @@ class DeformConfig:
             raise ValueError(f"n_targets must be >= 1, got {self.n_targets}")
         if self.tol_rel <= 0 or self.tol_px <= 0:
             raise ValueError(f"tol_rel and tol_px must be > 0, got {self.tol_rel}, {self.tol_px}")
-        if self.max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
-        self.servo_config(1.0).validate()
-        self.jacobian_init.validate()
+        if self.servo.max_steps < 1:
+            raise ValueError(f"servo.max_steps must be >= 1, got {self.servo.max_steps}")
+        if self.servo.tol != loop.ServoConfig.tol:
+            raise ValueError("servo.tol is derived from tol_rel x rod length (tol_px with a "
+                             "camera): set task.tol_rel or task.tol_px instead")
+        self.servo.validate()
+        self.servo.jacobian_init.validate()
         e = list(self.difficulty_edges)
         if not e or any(b <= a for a, b in zip(e[:-1], e[1:], strict=True)) or e[0] <= 0:
             raise ValueError(f"difficulty_edges must be increasing values > 0, got {e}")
 
     def servo_config(self, rod_length_m: float, camera: bool = False) -> loop.ServoConfig:
-        """The loop's settings: every ServoConfig field by name from this config, and the
-        tolerance in the observation's units (px with a camera, else tol_rel x L in m)."""
-        shared = {f.name: getattr(self, f.name) for f in dataclasses.fields(loop.ServoConfig)
-                  if f.name != "tol"}
-        return loop.ServoConfig(tol=self.tol_px if camera else self.tol_rel * rod_length_m,
-                                **shared)
+        """The loop's settings with the tolerance in the observation's units (px with a
+        camera, else tol_rel x L in m)."""
+        return dataclasses.replace(self.servo,
+                                   tol=self.tol_px if camera else self.tol_rel * rod_length_m)
 
 
 @dataclass
@@ -178,14 +177,15 @@ class DeformTask(Plugin):
             L = float(backend.rod_length_m)
             servo_cfg = tc.servo_config(L, camera=extractor is not None)
             is_ang = np.asarray(getattr(backend, "dof_is_angular", np.zeros(backend.q, bool)))
-            max_step = np.where(is_ang, tc.max_angular_step_rad, tc.max_linear_step_m)
+            max_step = np.where(is_ang, tc.servo.max_angular_step_rad,
+                                tc.servo.max_linear_step_m)
             backend_step = getattr(backend, "step_limit", None)  # e.g. speed x period
             if backend_step is not None and np.any(np.asarray(backend_step) < max_step - 1e-12):
                 import sys
 
                 msg = (f"the backend lets through at most {np.round(backend_step, 4).tolist()} "
                        f"per control period, less than the servo's step limit "
-                       f"{np.round(max_step, 4).tolist()} (task.max_linear_step_m, "
+                       f"{np.round(max_step, 4).tolist()} (task.servo.max_linear_step_m, "
                        "max_angular_step_rad): steps are shortened; on the UR5 cell raise "
                        "backend.control_period_s (or the speed limits) to match")
                 print(f"[rodexp] warning: {msg}", file=sys.stderr, flush=True)
@@ -216,7 +216,7 @@ class DeformTask(Plugin):
             for i, target in enumerate(targets):
                 obs = backend.reset(seed=ctx.seed)
                 if planner is None:
-                    J0, obs = loop.initial_jacobian(backend, features, tc.jacobian_init, p, obs,
+                    J0, obs = loop.initial_jacobian(backend, features, tc.servo.jacobian_init, p, obs,
                                                     extractor=extractor)
                 else:
                     J0 = None  # estimated where the planned path ends (counted steps)
@@ -357,7 +357,7 @@ class DeformTask(Plugin):
                 f" | {m.get('final_T3', float('nan')):.4g} |"
             )
         lines += ["", "Paper, Table 2 (simulation; threshold not given): steps / time to converge",
-                  "R1 58 / 33.64 s, SR1 48 / 27.84 s, DFP 32 / 18.56 s, BFGS 22 / 12.76 s."]
+                  paper.table2_line()]
         return "\n".join(lines) + "\n"
 
     @staticmethod

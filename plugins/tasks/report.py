@@ -47,9 +47,10 @@ from pathlib import Path
 from typing import Any
 
 from rodexp.interfaces import Plugin
+from rodexp.plugins.tasks import paper
 
-PAPER_TABLE2 = {"r1": (58, 33.64), "sr1": (48, 27.84), "dfp": (32, 18.56), "bfgs": (22, 12.76)}
-PAPER_STEP_S = 33.64 / 58  # the control period implied by Table 2: 0.58 s per step
+PAPER_TABLE2 = paper.TABLE2
+PAPER_STEP_S = paper.STEP_S  # the control period implied by Table 2: 0.58 s per step
 PAPER_TABLE4_S = {"thinning": 1.68, "kmeans": 0.98, "som": 0.38}  # s per frame, N = 50
 PAPER_TABLE4_NAME = {"thinning": "OpenCV/thinning", "kmeans": "CL (k-means)", "som": "SOM"}
 PAPER_ORDER = ["r1", "sr1", "dfp", "bfgs"]
@@ -64,6 +65,8 @@ def _param(run: Any, key: str) -> str:
     elastica) and the runs beside it are told apart in every table."""
     params = run.data.params
     value = params.get(key, "")
+    if not value and key.startswith("task.servo."):  # a run from before task.servo existed
+        value = params.get("task." + key[len("task.servo."):], "")
     if key == "task.fit.backend" and not value:
         value = params.get("backend.name", "")
     return value
@@ -380,8 +383,8 @@ class ReportTask(Plugin):
                 "control period (33.64 s / 58 steps). Compute per target: our wall time of the "
                 "servo loops divided by the number of targets. Final T3 = ||c - c*|| (m).",
                 "",
-                "Paper, Table 2 (simulation; convergence threshold not given): R1 58 steps / "
-                "33.64 s, SR1 48 / 27.84 s, DFP 32 / 18.56 s, BFGS 22 / 12.76 s."]
+                "Paper, Table 2 (simulation; convergence threshold not given), steps / time: "
+                + paper.table2_line()]
         if tc.plots and rows:
             plt = _plt()
             fig, ax = plt.subplots(figsize=(6, 3.2))
@@ -469,7 +472,8 @@ class ReportTask(Plugin):
         from rodexp.plugins.features.landscape import agreement, match_targets
 
         def join_key(r: Any) -> tuple:
-            prm = r.data.params
+            # deform's loop settings sit under task.servo, landscape's at task level
+            prm = {k.replace("task.servo.", "task.", 1): v for k, v in r.data.params.items()}
             return tuple(sorted((k, v) for k, v in prm.items()
                                 if k.startswith(("features.", "backend.", "task.fit."))
                                 or k in self.LANDSCAPE_JOIN))
@@ -861,11 +865,11 @@ def _ranking_section(report: Any, tc: ReportConfig) -> tuple[str, dict[str, floa
     if not runs:
         return (f"_Not available: {source}. Run `rodexp -m +experiment={RANKING_PRESET}` "
                 "first._", {})
-    groups = _group(runs, ["task.jacobian_init.method"])
+    groups = _group(runs, ["task.servo.jacobian_init.method"])
     text = [f"From {source}: {len(runs)} runs. Steps to converge per estimator over the "
             "same targets; 95 % intervals from a paired bootstrap over the targets "
             f"({RANKING_BOOT} resamples). Median: all targets, one that did not converge "
-            "counts as task.max_steps. Mean (common): over the targets that r1, sr1, dfp "
+            "counts as task.servo.max_steps. Mean (common): over the targets that r1, sr1, dfp "
             "and bfgs all converged on (the oracle: those it converged on too). Time: "
             "median steps x 0.58 s, the paper's control period.", ""]
     metrics: dict[str, float] = {}
@@ -882,7 +886,7 @@ def _ranking_section(report: Any, tc: ReportConfig) -> tuple[str, dict[str, floa
                            key=lambda m: m.step)
                 hist[key] = np.array([m.value for m in h])
             steps[name], conv[name] = hist["target_steps"], hist["target_converged"]
-            max_steps = _num(r.data.params.get("task.max_steps", max_steps))
+            max_steps = _num(_param(r, "task.servo.max_steps") or max_steps)
         v = ranking_verdict(steps, conv, max_steps)
         header = ["estimator", "success rate", "median steps", "time at 0.58 s/step (s)",
                   "mean steps (common)", "paper steps"]

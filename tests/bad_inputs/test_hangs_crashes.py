@@ -220,8 +220,8 @@ def test_dead_server_does_not_stall_the_loop_and_sigint_ends_the_run(
     # quick; scripts/bench_tracking measures the rates of the fast direct loop
     proc = subprocess.Popen(
         [sys.executable, "-m", "rodexp", "features=pca", "task.fit.samples=300",
-         "backend.observation=image", "centerline=som", "task.max_steps=200000",
-         "task.tol_px=1e-30", "task.max_estimator_resets=100000", "task.max_bad_frames=1000",
+         "backend.observation=image", "centerline=som", "task.servo.max_steps=200000",
+         "task.tol_px=1e-30", "task.servo.max_estimator_resets=100000", "task.servo.max_bad_frames=1000",
          "task.plots=false"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
         cwd=str(outputs.parent))
@@ -401,7 +401,7 @@ def test_sigkilled_sweep_is_recovered_from_its_folder(outputs):
                MLFLOW_TRACKING_URI="sqlite:///" + str(outputs / "mlflow.db"))
     proc = subprocess.Popen(
         [sys.executable, "-m", "rodexp", "-m", "seed=0,1", "features=pca",
-         "task.fit.samples=300", "task.max_steps=100000", "task.tol_rel=1e-30",
+         "task.fit.samples=300", "task.servo.max_steps=100000", "task.tol_rel=1e-30",
          "task.plots=false"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env=env, cwd=str(outputs.parent))
     try:

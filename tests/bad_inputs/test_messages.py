@@ -19,10 +19,10 @@ from rodexp.plugins.tasks import artifacts
 
 
 @pytest.mark.parametrize("args,words", [
-    (["task.max_steps=0", "features=pca"], "max_steps must be >= 1, got 0"),
+    (["task.servo.max_steps=0", "features=pca"], "servo.max_steps must be >= 1, got 0"),
     (["+estimatr=bfgs"], "did you mean 'estimator'"),
     (["backend.camera.noise_sigma=-5"], "noise_sigma must be in [0, 255], got -5.0"),
-    (["task.max_steps=1.5"], "'max_steps' (expected int)"),
+    (["task.servo.max_steps=1.5"], "max_steps"),
 ])
 def test_config_error_is_one_clear_line_without_traceback(cli, args, words):
     """Issue: the clear '[rodexp] config error:' line was followed by a full Hydra
@@ -36,7 +36,7 @@ def test_config_error_is_one_clear_line_without_traceback(cli, args, words):
 
 
 def test_full_traceback_with_hydra_full_error(cli):
-    proc, _ = cli(["task.max_steps=0"], extra_env={"HYDRA_FULL_ERROR": "1"})
+    proc, _ = cli(["task.servo.max_steps=0"], extra_env={"HYDRA_FULL_ERROR": "1"})
     assert proc.returncode != 0
     assert "[rodexp] config error:" in proc.stderr and "Traceback" in proc.stderr
 
@@ -119,7 +119,7 @@ def test_model_file_empty_or_crc_bad_names_the_file(tmp_path):
 # -- long runs say where they are ----------------------------------------------------------
 
 def test_a_long_run_prints_progress(outputs, tmp_path, monkeypatch, capsys):
-    """Issue: task.max_steps=1e7 (and backend.n_points=1000000) ran with no output."""
+    """Issue: task.servo.max_steps=1e7 (and backend.n_points=1000000) ran with no output."""
     from omegaconf import OmegaConf
 
     monkeypatch.setenv("RODEXP_PROGRESS_S", "0.3")

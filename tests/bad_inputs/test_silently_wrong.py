@@ -280,9 +280,10 @@ def test_ui_address_opens_the_runs_table():
 
 
 def test_integral_float_for_an_int_is_that_int_and_a_fraction_is_refused():
-    cfg = registry.validate_params("task", "deform", {"max_steps": 1e7, "fit": {"samples": 2e3}})
-    assert cfg.max_steps == 10_000_000 and isinstance(cfg.max_steps, int)
+    cfg = registry.validate_params("task", "deform",
+                                   {"servo": {"max_steps": 1e7}, "fit": {"samples": 2e3}})
+    assert cfg.servo.max_steps == 10_000_000 and isinstance(cfg.servo.max_steps, int)
     assert cfg.fit.samples == 2000
     with pytest.raises(registry.PluginConfigError, match="max_steps"):
-        registry.validate_params("task", "deform", {"max_steps": 1.5})
+        registry.validate_params("task", "deform", {"servo": {"max_steps": 1.5}})
 

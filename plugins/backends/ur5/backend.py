@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import dataclasses
 import math
 import signal
 import threading
@@ -257,21 +258,17 @@ class UR5Backend(Plugin):
         self.dof_is_angular = np.array([False, False, True, False, False, True])
         self.rod_length_m: float = float(c.rod_length_m)
         self.frames = [PlanarFrame(a.cell_to_base, a.theta_offset_rad) for a in c.arms]
-        boxes = np.array([a.box for a in c.arms], dtype=float)
+        # SafetyLimits' user-facing fields come from this config by name (flat keys on
+        # purpose: backend.on_infeasible means the same on sim, elastica and ur5); the rest
+        # follow from the cell: the period, the arms' boxes and the rod length
+        derived = {"period_s", "boxes", "max_gripper_distance_m", "saturation"}
         self.limits = SafetyLimits(
             period_s=c.control_period_s,
-            max_linear_speed_mps=c.max_linear_speed_mps,
-            max_angular_speed_radps=c.max_angular_speed_radps,
-            boxes=boxes,
+            boxes=np.array([a.box for a in c.arms], dtype=float),
             max_gripper_distance_m=c.max_gripper_distance_ratio * c.rod_length_m,
-            min_gripper_distance_m=c.min_gripper_distance_m,
             saturation=c.velocity_saturation,
-            on_infeasible=c.on_infeasible,
-            pose_margin_m=c.pose_margin_m,
-            pose_margin_rad=c.pose_margin_rad,
-            max_z_drift_m=c.max_z_drift_m,
-            max_frame_age_s=c.max_frame_age_s,
-            black_level=c.black_level,
+            **{f.name: getattr(c, f.name) for f in dataclasses.fields(SafetyLimits)
+               if f.name not in derived},
         )
         self.safety = SafetyLayer(self.limits, self._stop_all)
         self.r_low, self.r_high = self.limits.low, self.limits.high
