@@ -348,6 +348,27 @@ def _fast_exit(code: int) -> None:
         os._exit(code)
 
 
+def moved_key_hint(argv: list[str]) -> str:
+    """Where the loop's settings went: ``task.max_steps`` is ``task.servo.max_steps`` since
+    ``deform`` nests the loop's ``ServoConfig`` (empty when no override uses an old name)."""
+    import dataclasses
+
+    from rodexp.loop import ServoConfig
+
+    moved = {f.name for f in dataclasses.fields(ServoConfig)} - {"tol"}
+    old = []
+    for arg in argv:
+        key = arg.split("=", 1)[0].lstrip("+~")
+        parts = key.split(".")
+        if len(parts) >= 2 and parts[0] == "task" and parts[1] in moved:
+            old.append(key)
+    if not old:
+        return ""
+    new = ", ".join(k.replace("task.", "task.servo.", 1) for k in old)
+    return (f"the deform task's loop settings are under task.servo: {', '.join(old)} is now "
+            f"{new} (validate_jacobian keeps task.jacobian_init)")
+
+
 def main(argv: list[str] | None = None) -> Any:
     """The ``rodexp`` command (``argv`` None: ``sys.argv``). After Ctrl-C the command exits
     with status 130 at once (``os._exit``, see :func:`_fast_exit`); called with ``argv`` from
@@ -379,6 +400,11 @@ def main(argv: list[str] | None = None) -> Any:
     tracking.LAST_SWEEP.clear()
     try:
         result = _app()
+    except SystemExit as exc:
+        hint = moved_key_hint(argv)
+        if exc.code not in (0, None) and hint:
+            print(f"[rodexp] {hint}", file=sys.stderr, flush=True)
+        raise
     except KeyboardInterrupt:
         if _full_error():
             raise

@@ -132,7 +132,8 @@ def test_failed_job_does_not_stop_the_sweep(outputs, fixture_site, launcher):
                     reason="hydra-optuna-sweeper not installed")
 def test_tune_mpc_optuna_runs_tiny(outputs):
     proc = _rodexp(["-m", "+experiment=tune_mpc", "features=pca", "task.n_targets=1",
-                    "hydra.sweeper.n_trials=3", "hydra.sweeper.n_jobs=1", "task.servo.max_steps=100",
+                    "hydra.sweeper.n_trials=3", "hydra.sweeper.n_jobs=1",
+                    "task.servo.max_steps=100",
                     "hydra.sweeper.sampler.n_startup_trials=2"], outputs)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
     client = MlflowClient(tracking.tracking_uri(outputs))

@@ -46,7 +46,6 @@ from rodexp.plugins.tasks.common import (
     shape_library,
 )
 
-
 #: flat ``task.<key>`` names of the loop's settings before they moved under ``task.servo``
 MOVED_TO_SERVO = tuple(f.name for f in dataclasses.fields(loop.ServoConfig) if f.name != "tol")
 
@@ -216,8 +215,8 @@ class DeformTask(Plugin):
             for i, target in enumerate(targets):
                 obs = backend.reset(seed=ctx.seed)
                 if planner is None:
-                    J0, obs = loop.initial_jacobian(backend, features, tc.servo.jacobian_init, p, obs,
-                                                    extractor=extractor)
+                    J0, obs = loop.initial_jacobian(backend, features, tc.servo.jacobian_init,
+                                                    p, obs, extractor=extractor)
                 else:
                     J0 = None  # estimated where the planned path ends (counted steps)
 

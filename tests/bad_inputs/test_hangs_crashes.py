@@ -221,7 +221,8 @@ def test_dead_server_does_not_stall_the_loop_and_sigint_ends_the_run(
     proc = subprocess.Popen(
         [sys.executable, "-m", "rodexp", "features=pca", "task.fit.samples=300",
          "backend.observation=image", "centerline=som", "task.servo.max_steps=200000",
-         "task.tol_px=1e-30", "task.servo.max_estimator_resets=100000", "task.servo.max_bad_frames=1000",
+         "task.tol_px=1e-30", "task.servo.max_estimator_resets=100000",
+         "task.servo.max_bad_frames=1000",
          "task.plots=false"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
         cwd=str(outputs.parent))

@@ -35,6 +35,15 @@ def test_config_error_is_one_clear_line_without_traceback(cli, args, words):
     assert "HYDRA_FULL_ERROR" not in proc.stderr
 
 
+def test_an_old_flat_loop_key_says_where_it_went(cli):
+    """The loop's settings moved under task.servo (issue 16): the old name is refused and the
+    message names the new one."""
+    proc, _ = cli(["task.max_steps=5", "features=pca"])
+    assert proc.returncode != 0
+    last = [x for x in proc.stderr.splitlines() if x.strip()][-1]
+    assert "task.max_steps is now task.servo.max_steps" in last, proc.stderr[-2000:]
+
+
 def test_full_traceback_with_hydra_full_error(cli):
     proc, _ = cli(["task.servo.max_steps=0"], extra_env={"HYDRA_FULL_ERROR": "1"})
     assert proc.returncode != 0
