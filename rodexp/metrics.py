@@ -23,8 +23,9 @@ def t1(s: np.ndarray, s_hat: np.ndarray) -> float:
 def t2(y: np.ndarray, J_prior: np.ndarray, u: np.ndarray) -> float:
     """T2 = ||y_k - J_{k-1} u_k||, the one-step prediction error of the a-priori estimate.
 
-    NOTES.md: with the a-posteriori J_k any secant update makes T2 zero by construction,
-    so rodexp computes T2 with the estimate from *before* the update with (u_k, y_k).
+    With the a-posteriori J_k any secant update satisfies J_k u_k = y_k, so T2 would be
+    zero by construction (the paper does not say which J it uses); rodexp
+    computes T2 with the estimate from *before* the update with (u_k, y_k).
     """
     return float(np.linalg.norm(np.asarray(y) - np.asarray(J_prior) @ np.asarray(u)))
 
@@ -43,7 +44,7 @@ def rms_point_error(c: np.ndarray, c_star: np.ndarray) -> float:
 def converged(c: np.ndarray, c_star: np.ndarray, tol: float) -> bool:
     """The convergence test used by ``deform``: RMS point error <= ``tol``.
 
-    The paper gives no threshold (NOTES.md). rodexp states it as an RMS distance per point
+    The paper gives no convergence threshold. rodexp states it as an RMS distance per point
     in the centerline's units, ``tol = tol_rel * rod length`` in the direct path (metres) or
     a number of pixels with a camera, so that it does not depend on N.
     """

@@ -14,7 +14,8 @@ Setting its gradient (eq. 33) to zero gives the linear system
 - ``discrete`` (default): the sums above and a direct solve. This is the exact minimiser of
   eq. 32, defined for every alpha in (0, 1] and every J, since A J^T J + Q > 0.
 - ``integral``: the paper's replacement of the sums by integrals from 0 to H (eq. 34's a and
-  b - c; NOTES.md verified a = int w^2 alpha^w dw and b - c = int w alpha^w (1 - beta^w) dw),
+  b - c are a = int w^2 alpha^w dw and b - c = int w alpha^w (1 - beta^w) dw over [0, H],
+  the integrals of the sums A and B),
   with the limits a = H^3/3, b = H^2/2 at alpha = 1 where eq. 34 divides by ln(alpha) = 0,
   and a direct solve.
 - ``paper``: eq. 34 literally, u = (a J + J^{T+} Q)^+ (b - c) e with pseudo-inverses and

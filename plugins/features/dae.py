@@ -12,7 +12,7 @@ Architecture (``hidden = [h1, h2]``, input size 2N, latent size p)::
 here after each hidden layer so the latent keeps the form s = sig(W h + b)).
 s lies in (0, 1)^p.
 
-Normalisation (not described by the paper; NOTES.md): c_n = (c - mean_) / scale_ with the
+Normalisation (not described by the paper): c_n = (c - mean_) / scale_ with the
 per-coordinate training mean ``mean_ (2N,)`` and ONE global scalar ``scale_`` = the largest
 absolute centred training coordinate, so the training data lie in [-1, 1]. The decoder output
 is LINEAR on these coordinates and is mapped back with c_hat = c_n_hat * scale_ + mean_.

@@ -1,4 +1,4 @@
-"""Normalisation of centerlines before a network (the paper does not describe one; NOTES.md).
+"""Normalisation of centerlines before a network (the paper does not describe one).
 
 rodexp's choice, used by the DAE: subtract the per-coordinate mean of the training set and
 divide by ONE global scalar, the largest absolute centred coordinate seen in training::

@@ -10,7 +10,7 @@ estimator updates J with every move. Logged per step (with step numbers):
   estimate: with the a-posteriori J_k, J_k u_k = y_k for every secant update and T1 would
   be zero by construction, see ``rodexp.metrics.t1``);
 - ``T2`` = ||y_k - J_{k-1} u_k|| with the a-priori J (eq. 16; with the a-posteriori J any
-  secant update makes T2 zero by construction, see NOTES.md).
+  secant update makes T2 zero by construction, see ``rodexp.metrics.t2``).
 
 Summary: ``T1_mean``, ``T2_mean``, ``T1_final``, ``T2_max``, ``n_skipped``, and
 ``T2_rel_mean`` = mean of T2_k / ||y_k|| (the one-step prediction error relative to the

@@ -35,7 +35,8 @@ def test_closed_forms():
 
 
 def test_buckling_at_07_both_physics_within_1_percent():
-    """The paper's check (NOTES.md): midpoint deflection 0.3143 L at d = 0.7 L. Elastica in the
+    """The analytic first buckling mode of the clamped elastica (elliptic integrals): midpoint
+    deflection 0.3143 L at end distance 0.7 L, both end angles 0. Elastica in the
     inextensible setting (stretch_ratio 1e6, 50 elements) and the sim (100 points) agree with
     the closed form to well within 1 % of L (measured: 2.4e-4 L and 6e-5 L)."""
     case = Case("buckling", 0.7)

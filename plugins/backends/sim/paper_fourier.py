@@ -1,4 +1,4 @@
-"""The paper authors' rod model, re-implemented for comparison (NOTES.md, "Simulation").
+"""The paper authors' rod model (their simulation, Sec. 5.1), re-implemented for comparison.
 
 The tangent angle is a linear term plus ``n_modes`` Fourier modes,
 
