@@ -308,19 +308,15 @@ class SimulatedArm:
         self.calls.append(("close", (), self.clock.now()))
 
 
-class DryRunArm:
-    """Wraps an arm: poses are read, motion commands are only logged (``log``), never sent."""
+class _LoggedMotion:
+    """Motion commands are only logged (``log``), never sent: the part that a dry-run arm and
+    a replayed arm share."""
 
-    def __init__(self, inner: Any) -> None:
-        self.inner = inner
-        self.log: list[tuple[str, tuple]] = []
+    log: list[tuple[str, tuple]]
 
     def speedL(self, xd, acceleration=0.25, time=0.0):
         self.log.append(("speedL", (list(map(float, xd)), float(acceleration), float(time))))
         return True
-
-    def getActualTCPPose(self):
-        return self.inner.getActualTCPPose()
 
     def speedStop(self, a=10.0):
         self.log.append(("speedStop", (float(a),)))
@@ -329,11 +325,22 @@ class DryRunArm:
     def stopScript(self):
         self.log.append(("stopScript", ()))
 
+
+class DryRunArm(_LoggedMotion):
+    """Wraps an arm: poses are read, motion commands are only logged (``log``), never sent."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.log: list[tuple[str, tuple]] = []
+
+    def getActualTCPPose(self):
+        return self.inner.getActualTCPPose()
+
     def close(self):
         self.inner.close()
 
 
-class ReplayArm:
+class ReplayArm(_LoggedMotion):
     """Replays recorded TCP poses: each ``getActualTCPPose`` returns the next one.
 
     Motion commands are logged and ignored. Past the end: :class:`ReplayExhausted`.
@@ -344,23 +351,12 @@ class ReplayArm:
         self.i = 0
         self.log: list[tuple[str, tuple]] = []
 
-    def speedL(self, xd, acceleration=0.25, time=0.0):
-        self.log.append(("speedL", (list(map(float, xd)), float(acceleration), float(time))))
-        return True
-
     def getActualTCPPose(self):
         if self.i >= len(self.poses):
             raise ReplayExhausted(f"replay arm: all {len(self.poses)} recorded poses used")
         pose = self.poses[self.i]
         self.i += 1
         return list(pose)
-
-    def speedStop(self, a=10.0):
-        self.log.append(("speedStop", (float(a),)))
-        return True
-
-    def stopScript(self):
-        self.log.append(("stopScript", ()))
 
     def close(self):
         pass
