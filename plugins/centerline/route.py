@@ -57,6 +57,11 @@ mask), so one set of limits serves a 4 px sim rod and a 13 px cable in a photogr
      bridge's mean curvature at most ``max_gap_curvature_w`` / w, with a slack for the
      error of the two end directions, each estimated over a few widths).
 
+   Two ends within ``overlap_end_w`` w whose tangents are anti-parallel within
+   ``overlap_end_turn_rad`` (side by side: an occluder lying along the cable leaves a sliver
+   of its edge beside the cut end) are a candidate whatever the chord's direction, at
+   theta_a = theta_b = half their misalignment.
+
    A bridge costs theta_a^2 + theta_b^2 + ``gap_length_cost`` D / w (bending first: where a
    gap hides a crossing, the nearest end is often the other strand's). Chain ends linked by
    candidate bridges form groups; in a group of up to 8 ends the matching of least total
@@ -69,6 +74,25 @@ mask), so one set of limits serves a 4 px sim rod and a 13 px cable in a photogr
    end at its gripper and is never bridged. Bridge points (cubic Hermite, the gap) are
    labelled ``INTERPOLATED``; ``info["gaps_bridged"]`` counts them, ``info["gap_px"]``
    lists their lengths and ``info["gap_turn_rad"]`` the larger end turn of each.
+6b. **Splices** (``splice``). After the route is chosen (step 7), a piece left over
+   that is at least ``splice_min_w`` w long is spliced *into* the route where both its
+   ends line up with one route point R_i: a loop of the cable whose self-crossing lies
+   under an occluder (the visible rod turns at the crossing, the loop is cut off on both
+   sides of it). The route becomes R[:i], a bridge R_i -> a, the piece a -> b, a bridge
+   b -> R_i, R[i:]; each bridge passes the gap limits of step 6 with the route's tangent
+   at R_i (fitted over ``tangent_w`` w, arriving for the first bridge, leaving for the
+   second) and its length <= ``splice_max_gap_w`` w, but each end turn <=
+   ``splice_turn_rad`` (46 deg: stricter than a plain bridge's 92 deg, because a splice
+   adds a whole piece). Of all i and both orientations the least total bridge cost wins;
+   repeated while a piece can be spliced. This is safe by geometry: the piece plus its
+   two bridges form a closed curve leaving and re-entering R_i along the route, so it
+   turns by 2 pi in all; with each bridge end turning <= 46 deg, the piece itself must
+   carry most of that turning -- a loop. A straight or gently bent piece of another
+   cable never qualifies, nor a U whose ends point at the route from the side (tested).
+   Measured on the issue-20 gap masks: the spliced bridges turn <= 0.72 rad and are
+   1.8 to 4.3 w long. Bridge points are ``INTERPOLATED``; ``info["pieces_spliced"]``
+   counts the splices, and their two bridges each are counted in ``gaps_bridged`` and
+   listed in ``gap_px`` / ``gap_turn_rad``.
 7. **The route.** With two markers: the chain whose ends lie nearest the two markers
    (within ``marker_reach_w`` w + the marker offset); otherwise the longest chain. Chains
    left over are reported (``info["route_dropped_px"]``, their skeleton length).
@@ -128,12 +152,18 @@ class RouteConfig:
     gap_turn_slack_rad: float = 0.35  # + this much turning (end directions are estimates)
     marker_reach_w: float = 6.0
     min_piece_w: float = 2.0  # chains shorter than this x w are never the route
+    overlap_end_w: float = 1.5  # ends within 1.5 w, side by side ...
+    overlap_end_turn_rad: float = 0.5  # ... and within 29 deg of one direction: bridged
+    splice: bool = True  # pieces left over spliced into the route (a loop under an occluder)
+    splice_max_gap_w: float = 30.0  # each of the two splice bridges <= this x w
+    splice_min_w: float = 8.0  # only pieces at least this x w long are spliced
+    splice_turn_rad: float = 0.8  # each end of a splice bridge within 46 deg of its chord
     min_component_frac: float = 0.01  # mask pieces kept for the route (mask.py, extra_frac)
 
     def validate(self) -> None:
         for k in ("downsample_width_px", "spur_w", "merge_w", "tangent_w", "max_gap_w",
                   "max_gap_frac", "max_gap_turn_rad", "max_gap_curvature_w",
-                  "marker_reach_w"):
+                  "marker_reach_w", "splice_max_gap_w"):
             if not getattr(self, k) > 0:
                 raise ValueError(f"route.{k} must be > 0, got {getattr(self, k)}")
         for k in ("trim_w", "unpaired_cost", "max_pair_cost", "min_piece_w"):
@@ -512,6 +542,97 @@ def _match_gaps(cands: list[tuple], n_ends: int, single: float) -> list[tuple]:
                 used.update((c[1], c[2]))
         out.extend(chosen)
     return sorted(out)
+
+
+def _gap_turns(p: np.ndarray, dp: np.ndarray, q: np.ndarray, dq: np.ndarray, w: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorised gap geometry of step 6: from points p (n, 2) with outward unit tangents
+    dp (n, 2) to points q (n, 2) with outward tangents dq: (D, theta_p, theta_q), the
+    gap lengths and the end turns less atan(w / D)."""
+    g = q - p
+    D = np.sqrt((g * g).sum(axis=1))
+    gn = g / np.maximum(D, 1e-9)[:, None]
+    lat = np.arctan(w / np.maximum(D, 1e-9))
+    tp = np.arccos(np.clip((dp * gn).sum(axis=1), -1.0, 1.0)) - lat
+    tq = np.arccos(np.clip(-(dq * gn).sum(axis=1), -1.0, 1.0)) - lat
+    return D, np.maximum(tp, 0.0), np.maximum(tq, 0.0)
+
+
+def _splice(polys: list, lengths: list[float], choice: int, cfg: RouteConfig, w: float,
+            f: int, gap_px: list[float], gap_turn: list[float]
+            ) -> tuple[list, list[float], int, int]:
+    """Step 6b: pieces left over after the bridges spliced *into* the route (a loop whose
+    crossing lies under an occluder: both its ends point at one place of the route). See
+    the module doc. Returns (polys, lengths, the route's index, pieces spliced)."""
+    kk = max(2, int(round(max(3.0, cfg.tangent_w * w) / f)))
+    tip = int(round(cfg.trim_w * w / f))
+    max_d = cfg.splice_max_gap_w * w
+    n_spliced = 0
+    for _ in range(len(polys)):
+        R, RL = polys[choice]
+        K = len(R)
+        if K < 2 * kk + 3:
+            break
+        idx = np.arange(kk, K - kk)
+        t_in = R[idx] - R[idx - kk]
+        t_in /= np.maximum(np.linalg.norm(t_in, axis=1), 1e-9)[:, None]
+        t_out = R[idx + kk] - R[idx]
+        t_out /= np.maximum(np.linalg.norm(t_out, axis=1), 1e-9)[:, None]
+        Ri = R[idx]
+        best = None  # (cost, piece, i, reversed, D1, D2, turn)
+        for ci, (Pc, _) in enumerate(polys):
+            if ci == choice or lengths[ci] < cfg.splice_min_w * w or len(Pc) < 2 * kk:
+                continue
+            ends = ((Pc[0], _direction(Pc, kk, tip)), (Pc[-1], _direction(Pc[::-1], kk, tip)))
+            for rev in (False, True):
+                (a, da), (b, db) = (ends[1], ends[0]) if rev else ends
+                # route -> a (enter the piece), piece a -> b, b -> route (leave the piece)
+                n = len(idx)
+                D1, t1a, t1b = _gap_turns(Ri, t_in, np.broadcast_to(a, (n, 2)),
+                                          np.broadcast_to(da, (n, 2)), w)
+                D2, t2a, t2b = _gap_turns(np.broadcast_to(b, (n, 2)),
+                                          np.broadcast_to(db, (n, 2)), Ri, -t_out, w)
+                ok = (D1 <= max_d) & (D2 <= max_d)
+                for D, ta, tb in ((D1, t1a, t1b), (D2, t2a, t2b)):
+                    ok &= (ta <= cfg.splice_turn_rad) & (tb <= cfg.splice_turn_rad)
+                    ok &= ta + tb <= cfg.gap_turn_slack_rad + D * cfg.max_gap_curvature_w / w
+                if not ok.any():
+                    continue
+                cost = (t1a**2 + t1b**2 + t2a**2 + t2b**2
+                        + cfg.gap_length_cost * (D1 + D2) / w)
+                cost[~ok] = np.inf
+                j = int(np.argmin(cost))
+                if best is None or cost[j] < best[0]:
+                    best = (float(cost[j]), ci, int(idx[j]), rev, float(D1[j]), float(D2[j]),
+                            float(max(t1a[j], t1b[j], t2a[j], t2b[j])))
+        if best is None:
+            break
+        _, ci, i, rev, D1, D2, turn = best
+        Pc, Lc = polys[ci]
+        if rev:
+            Pc, Lc = Pc[::-1], Lc[::-1]
+        i_in = max(0, i - kk)
+        d_a = -_direction(Pc, kk, tip)  # travel direction into the piece at a
+        d_b = _direction(Pc[::-1], kk, tip)  # travel direction out of the piece at b
+        t_i = R[i] - R[i_in]
+        t_i = t_i / max(float(np.linalg.norm(t_i)), 1e-9)
+        t_o = R[min(K - 1, i + kk)] - R[i]
+        t_o = t_o / max(float(np.linalg.norm(t_o)), 1e-9)
+        H1 = hermite(R[i], t_i, Pc[0], d_a)
+        H2 = hermite(Pc[-1], d_b, R[i], t_o)
+        newP = np.vstack([R[:i + 1], H1, Pc, H2, R[i:]])
+        newL = np.concatenate([RL[:i + 1], np.full(len(H1), INTERPOLATED), Lc,
+                               np.full(len(H2), INTERPOLATED), RL[i:]])
+        gap_px.extend([D1, D2])
+        gap_turn.extend([turn, turn])
+        new_len = lengths[choice] + lengths[ci]
+        polys = [p for k, p in enumerate(polys) if k != ci]
+        lengths = [x for k, x in enumerate(lengths) if k != ci]
+        choice = choice - (ci < choice)
+        polys[choice] = [newP, newL]
+        lengths[choice] = new_len
+        n_spliced += 1
+    return polys, lengths, choice, n_spliced
 
 
 # ---------------------------------------------------------------------------- route
@@ -923,9 +1044,14 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
                 vis = lengths[ca] + lengths[cb]
                 if D > cfg.max_gap_w * w or D > cfg.max_gap_frac * vis:
                     continue
-                if ta > cfg.max_gap_turn_rad or tb > cfg.max_gap_turn_rad:
+                anti = _angle(da, -db)
+                if D <= cfg.overlap_end_w * w and anti <= cfg.overlap_end_turn_rad:
+                    # two ends side by side along the same direction (an occluder lying
+                    # along the cable leaves a sliver of its edge beside the cut end)
+                    ta = tb = 0.5 * anti
+                elif ta > cfg.max_gap_turn_rad or tb > cfg.max_gap_turn_rad:
                     continue
-                if ta + tb > cfg.gap_turn_slack_rad + D * cfg.max_gap_curvature_w / w:
+                elif ta + tb > cfg.gap_turn_slack_rad + D * cfg.max_gap_curvature_w / w:
                     continue
                 cands.append((ta * ta + tb * tb + cfg.gap_length_cost * D / w, x, y, D,
                               max(ta, tb)))
@@ -1014,6 +1140,12 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
                 best = ((d, -lengths[ci]), ci)
         if best is not None:
             choice = best[1]
+    n_spliced = 0
+    if cfg.bridge_gaps and cfg.splice and len(polys) > 1:
+        polys, lengths, choice, n_spliced = _splice(polys, lengths, choice, cfg, w, f,
+                                                    gap_px, gap_turn)
+        info["gaps_bridged"] = n_bridged + 2 * n_spliced
+    info["pieces_spliced"] = n_spliced
     Pc, Lc = polys[choice]
     info["route_chains"] = len(polys)
     info["route_dropped_px"] = float(sum(lengths) - lengths[choice])

@@ -133,6 +133,54 @@ def test_gap_limits_distance_and_alignment():
     assert rt.info["gaps_bridged"] == 0
 
 
+def hidden_crossing_alpha():
+    """(mask, truth, loop part of the truth): the nodal cubic with both loop strands cut
+    next to the crossing (a cable lying on them): the tails stay joined through the
+    crossing, the loop is a separate piece whose two ends point at one place of the route."""
+    t = np.linspace(-1.6, 1.6, 1200)
+    gt = alpha(n=1200, scale=200.0, c=(450, 420))
+    m = draw(np.zeros((840, 760), np.uint8), gt, 13)
+    for t0 in (-0.92, 0.92):
+        cv2.circle(m, tuple(np.round(gt[np.argmin(abs(t - t0))]).astype(int)), 15, 0, -1)
+    inside = (gt[:, 0] >= 0) & (gt[:, 0] < 760) & (gt[:, 1] >= 0) & (gt[:, 1] < 840)
+    return m, gt[inside], gt[np.abs(t) < 0.85]
+
+
+def test_loop_under_an_occluder_is_spliced_into_the_route():
+    m, gt, loop = hidden_crossing_alpha()
+    rt = route(m > 0, RouteConfig(splice=False))
+    assert rt.info["pieces_spliced"] == 0 and coverage(loop, rt.points) < 0.1
+    rt = route(m > 0)
+    assert rt.info["pieces_spliced"] == 1 and rt.info["gaps_bridged"] == 2
+    # (the truth includes the two hidden stretches and the crossing: about 6 % of it)
+    assert coverage(loop, rt.points) > 0.97 and coverage(gt, rt.points) > 0.9
+    # the two splice bridges are marked, lie at the hidden crossing, and are counted
+    inter = rt.points[rt.labels == INTERPOLATED]
+    assert len(inter) > 20 and np.all(np.linalg.norm(inter - [450, 420], axis=1) < 6 * 13)
+    assert len(rt.info["gap_px"]) == 2 and max(rt.info["gap_px"]) < 8 * rt.width
+    for name in EXTRACTORS:
+        ex = registry.create("centerline", name, n_points=200)
+        c = ex.extract(m)
+        assert ex.last_info_["pieces_spliced"] == 1, name
+        assert coverage(loop, c) > 0.9, name
+
+
+def test_another_cables_loop_is_not_spliced():
+    """A second cable bent into a U lying beside the rod, its two ends pointing at the rod
+    from 3 w (perpendicular to it), and a straight one alongside: neither is spliced."""
+    s = np.linspace(0, 1, 300)
+    m = draw(np.zeros((480, 760), np.uint8), np.column_stack([40 + 680 * s, 300 + 0 * s]), 9)
+    th = np.linspace(0, np.pi, 300)
+    u = np.column_stack([380 + 60 * np.cos(th), 273 - 60 - 60 * np.sin(th)])
+    u = np.vstack([[380 + 60, 273], u[0] + [0, -1e-3], u[1:], [380 - 60, 273]])
+    draw(m, u, 9)
+    draw(m, np.column_stack([200 + 300 * s, 400 + 0 * s]), 9)
+    rt = route(m > 0)
+    assert rt.info["pieces_spliced"] == 0 and rt.info["gaps_bridged"] == 0
+    assert rt.info["route_chains"] == 3
+    assert np.all(np.abs(rt.points[:, 1] - 300) < 6)  # the rod only
+
+
 def test_pairing_and_hermite():
     # four ports of an X crossing: opposite ones pair (cost ~0), not neighbours
     C = np.array([[np.inf, 2.5, 0.01, 2.5], [2.5, np.inf, 2.5, 0.02],

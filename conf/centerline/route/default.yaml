@@ -23,6 +23,12 @@ gap_length_cost: 0.05        # bridge cost: theta_a^2 + theta_b^2 + 0.05 D / w
 gap_unpaired_cost: 1.5       # an end left unbridged, in the matching of a group of ends
 max_gap_curvature_w: 0.5     # turning over the gap <= gap_turn_slack_rad + D x 0.5 / w
 gap_turn_slack_rad: 0.35
+overlap_end_w: 1.5           # ends within 1.5 w side by side (a sliver beside a cut end) ...
+overlap_end_turn_rad: 0.5    # ... within 29 deg of one direction: a bridge candidate
 marker_reach_w: 6.0          # an end within 6 w of a marker (pointing at it) is the rod's end
 min_piece_w: 2.0             # pieces shorter than 2 w are never the route nor bridged
+splice: true                 # pieces left over spliced into the route (a loop whose crossing is hidden)
+splice_max_gap_w: 30.0       # each of the two splice bridges <= 30 w ...
+splice_min_w: 8.0            # ... only pieces >= 8 w long
+splice_turn_rad: 0.8         # ... each bridge end within 46 deg of its chord (plain bridges: 92 deg)
 min_component_frac: 0.01     # mask pieces >= 1 % of the largest are kept for the route
