@@ -346,9 +346,15 @@ class BaseExtractor(Plugin):
         pts = np.round((rt.points - off + 0.5) / fd * 4).astype(np.int32).reshape(-1, 1, 2)
         cv2.polylines(band, [pts], False, 1, max(1, int(round((rt.width + 4) / fd))),
                       cv2.LINE_8, 2)
-        g = np.floor((prep.pixels - off + 0.5) / fd).astype(int)
-        keep = band[g[:, 1], g[:, 0]] > 0
-        rt.pixels = prep.pixels[keep] if keep.any() else prep.pixels
+        # a pixel p lies in band cell floor(p / fd): the band at full size (nearest) AND the
+        # mask, read in raster order -- the same pixels, in the same order, as looking up
+        # every mask pixel's cell, at a fraction of the cost
+        if fd > 1:
+            band = cv2.resize(band, (band.shape[1] * fd, band.shape[0] * fd),
+                              interpolation=cv2.INTER_NEAREST)
+        sel = cv2.findNonZero(cv2.bitwise_and(m8, band[:h, :w]))
+        rt.pixels = (sel.reshape(-1, 2).astype(float) + off if sel is not None
+                     else prep.pixels)
         return rt
 
     def _curve_by_pieces(self, prep: Prepared, info: dict, reference_px) -> np.ndarray:

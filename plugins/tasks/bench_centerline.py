@@ -107,6 +107,8 @@ class BenchCenterlineConfig:
     real_n_points: int = 200
     coverage_px: float = 3.0
     gap_cables: int = 2  # other cables laid over each real mask (0: no gap masks)
+    loop_steps: int = 200  # in the loop: steps per extractor (0: skip)
+    loop_layout: str = "paper_sim"
     plots: bool = True
 
     def validate(self) -> None:
@@ -119,6 +121,8 @@ class BenchCenterlineConfig:
         if self.n_points < 2 or self.real_n_points < 2:
             raise ValueError(f"n_points and real_n_points must be >= 2, got {self.n_points}, "
                              f"{self.real_n_points}")
+        if self.loop_steps < 0:
+            raise ValueError(f"loop_steps must be >= 0, got {self.loop_steps}")
         if self.gap_cables < 0:
             raise ValueError(f"gap_cables must be >= 0, got {self.gap_cables}")
 
@@ -290,6 +294,7 @@ class BenchCenterlineTask(Plugin):
             real_ex = {n: registry.create("centerline", n, n_points=tc.real_n_points)
                        for n in tc.extractors}
             real = self._real(ctx, real_ex, tc, seed)
+            loop = self._in_loop(tc, seed)
         metrics: dict[str, float] = {}
         for name, per in rows.items():
             for level, r in per.items():
@@ -306,8 +311,13 @@ class BenchCenterlineTask(Plugin):
             for name, r in real.get(part, {}).items():
                 for k, v in r.items():
                     metrics[f"{prefix}_{k}_{name}"] = v
-        ctx.log_text(self._markdown(rows, real, tc), "bench_centerline.md")
-        ctx.log_dict({"synthetic": rows, "real": real, "seed": seed,
+        for name, r in loop.items():
+            metrics[f"loop_steps_per_s_{name}"] = r["steps_per_s"]
+            for k in ("step_ms", "render_ms", "observe_ms", "encode_ms", "control_ms"):
+                metrics[f"loop_{k}_{name}"] = r[k]
+            metrics[f"loop_bad_frames_{name}"] = r["bad_frames"]
+        ctx.log_text(self._markdown(rows, real, tc, loop), "bench_centerline.md")
+        ctx.log_dict({"synthetic": rows, "real": real, "loop": loop, "seed": seed,
                       "mbest_reference": MBEST_REFERENCE,
                       "difficulties": {d: DIFFICULTIES[d] for d in tc.difficulties}},
                      "bench_centerline.json")
@@ -465,9 +475,85 @@ class BenchCenterlineTask(Plugin):
         return {"dir": str(d), "n_images": len(data), "image_shape": list(shape),
                 "per_extractor": per, "gaps": gaps, "worst_mask": worst}
 
+    # ---------------------------------------------------------------------- loop
+    def _in_loop(self, tc: BenchCenterlineConfig, seed: int) -> dict:
+        """Vision in the loop: ``loop_steps`` steps of a random motion (1 cm / 0.05 rad
+        moves, each DOF uniform in +-half of that) of the sim backend with
+        ``observation: image``, per extractor. Per step, timed apart: the sim step with the
+        render (``apply``), the render alone (``render_ms``: the camera on the same shape
+        again, for the split), the extraction (``observe`` through ``loop.centerline_of``,
+        the loop's own call, with the previous centerline), the encoding (PCA, p = 4,
+        fitted on the first 30 extracted centerlines, untimed) and the control (an R1
+        update and an MPC command). ``steps_per_s`` = steps / (sum of the per-step times
+        less the separate render). Bad frames (ObservationError) count as steps."""
+        if tc.loop_steps <= 0:
+            return {}
+        from rodexp import registry
+        from rodexp.loop import centerline_of
+        from rodexp.plugins.backends.sim import SimBackend
+
+        out: dict[str, dict[str, float]] = {}
+        for name in tc.extractors:
+            ex = registry.create("centerline", name, n_points=tc.n_points)
+            b = SimBackend(layout=tc.loop_layout, observation="image")
+            rng = np.random.default_rng([seed, 11])
+            obs = b.reset(seed=seed)
+            q = len(obs.r)
+            scale = np.where(np.asarray(b.dof_is_angular, bool), 0.05, 0.01)
+
+            def move(obs):
+                u = 0.5 * scale * rng.uniform(-1.0, 1.0, q)
+                try:
+                    return b.apply(u), u
+                except Exception:  # noqa: BLE001 - an unreachable move: the other way
+                    return b.apply(-u), -u
+
+            prev, train = None, []
+            for _ in range(30):  # untimed: the features' training frames
+                obs, _u = move(obs)
+                with contextlib.suppress(ObservationError):
+                    prev = centerline_of(obs, ex, prev)
+                    train.append(prev.reshape(-1))
+            feat = registry.create("features", "pca", p=4).fit(np.asarray(train))
+            est = registry.create("estimator", "r1")
+            est.reset(np.random.default_rng([seed, 12]).normal(0.0, 1.0, (4, q)))
+            ctrl = registry.create("controller", "mpc")
+            s_prev = feat.encode(prev)
+            s_star = s_prev + 1.0
+            t = {k: [] for k in ("step", "render", "observe", "encode", "control")}
+            bad = 0
+            for _ in range(tc.loop_steps):
+                t0 = time.perf_counter()
+                obs, u = move(obs)
+                t1 = time.perf_counter()
+                try:
+                    c = centerline_of(obs, ex, prev)
+                except ObservationError:
+                    bad += 1
+                    c = prev
+                t2 = time.perf_counter()
+                s_k = feat.encode(c)
+                t3 = time.perf_counter()
+                J = est.update(np.asarray(obs.info.get("u_applied", u)), s_k - s_prev)
+                ctrl.command(s_k, s_star, J)
+                t4 = time.perf_counter()
+                b.camera_.render(b.sol_.points, b.ends_, rng=np.random.default_rng(0))
+                t5 = time.perf_counter()
+                for k, dt in (("step", t1 - t0), ("observe", t2 - t1), ("encode", t3 - t2),
+                              ("control", t4 - t3), ("render", t5 - t4)):
+                    t[k].append(1e3 * dt)
+                prev, s_prev = c, s_k
+            b.close()
+            total = sum(sum(t[k]) for k in ("step", "observe", "encode", "control"))
+            out[name] = {f"{k}_ms": float(np.median(v)) for k, v in t.items()}
+            out[name]["steps_per_s"] = 1e3 * tc.loop_steps / max(total, 1e-9)
+            out[name]["bad_frames"] = float(bad)
+        return out
+
     # ---------------------------------------------------------------------- report
     @staticmethod
-    def _markdown(rows: dict, real: dict, tc: BenchCenterlineConfig) -> str:
+    def _markdown(rows: dict, real: dict, tc: BenchCenterlineConfig,
+                  loop: dict | None = None) -> str:
         names = list(rows)
         lines = [
             "# bench_centerline",
@@ -493,6 +579,17 @@ class BenchCenterlineTask(Plugin):
                     f"{int(r['failures'])}/{int(r['frames'])} | {int(r['wrong'])} | "
                     f"{ptxt if level == 'clean' else ''} |"
                 )
+        if loop:
+            lines += ["", f"## In the loop ({tc.loop_layout}, {tc.loop_steps} steps of a random "
+                      "motion, sim backend with the camera; medians per step)", "",
+                      "| extractor | steps/s | sim step + render ms | of it render ms | "
+                      "observe ms | encode ms | control ms | bad frames |",
+                      "|---|---|---|---|---|---|---|---|"]
+            for n, r in loop.items():
+                lines.append(f"| {n} | {r['steps_per_s']:.0f} | {r['step_ms']:.2f} | "
+                             f"{r['render_ms']:.2f} | {r['observe_ms']:.2f} | "
+                             f"{r['encode_ms']:.3f} | {r['control_ms']:.3f} | "
+                             f"{int(r['bad_frames'])} |")
         lines += ["", "## Real cables: the issue 20 table", ""]
         if "per_extractor" not in real:
             lines.append(real.get("note", "skipped"))
