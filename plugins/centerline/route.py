@@ -842,9 +842,18 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
     def seg(i: int) -> np.ndarray:
         return Pb[i][lo[i]:hi[i] + 1]
 
+    epd_cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, float]] = {}
+
     def end_point_dir(i: int, e: int) -> tuple[np.ndarray, np.ndarray, float]:
         """End point of branch i's kept part at end e, outward unit direction, and the
-        skeleton step there (px per index)."""
+        skeleton step there (px per index); computed once per port (pairing, then the
+        connectors)."""
+        key = (i, e)
+        if key not in epd_cache:
+            epd_cache[key] = _end_point_dir(i, e)
+        return epd_cache[key]
+
+    def _end_point_dir(i: int, e: int) -> tuple[np.ndarray, np.ndarray, float]:
         S = seg(i)
         if e == 1:
             S = S[::-1]

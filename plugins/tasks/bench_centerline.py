@@ -265,6 +265,16 @@ def _stat(values: list[float], fn=np.mean) -> float:
     return float(fn(values)) if values else float("nan")
 
 
+def _random_move(b: Any, rng: np.random.Generator, scale: np.ndarray) -> tuple[Any, np.ndarray]:
+    """One move of a random motion: each DOF uniform in +-scale / 2 (the other way when
+    the backend refuses it). Returns (observation, u)."""
+    u = 0.5 * scale * rng.uniform(-1.0, 1.0, len(scale))
+    try:
+        return b.apply(u), u
+    except Exception:  # noqa: BLE001 - an unreachable move: the other way
+        return b.apply(-u), -u
+
+
 def _coverage(sk: np.ndarray, c: np.ndarray, px: float) -> float:
     from rodexp.plugins.centerline import ordering
 
@@ -498,25 +508,17 @@ class BenchCenterlineTask(Plugin):
             b = SimBackend(layout=tc.loop_layout, observation="image")
             rng = np.random.default_rng([seed, 11])
             obs = b.reset(seed=seed)
-            q = len(obs.r)
             scale = np.where(np.asarray(b.dof_is_angular, bool), 0.05, 0.01)
-
-            def move(obs):
-                u = 0.5 * scale * rng.uniform(-1.0, 1.0, q)
-                try:
-                    return b.apply(u), u
-                except Exception:  # noqa: BLE001 - an unreachable move: the other way
-                    return b.apply(-u), -u
 
             prev, train = None, []
             for _ in range(30):  # untimed: the features' training frames
-                obs, _u = move(obs)
+                obs, _u = _random_move(b, rng, scale)
                 with contextlib.suppress(ObservationError):
                     prev = centerline_of(obs, ex, prev)
                     train.append(prev.reshape(-1))
             feat = registry.create("features", "pca", p=4).fit(np.asarray(train))
             est = registry.create("estimator", "r1")
-            est.reset(np.random.default_rng([seed, 12]).normal(0.0, 1.0, (4, q)))
+            est.reset(np.random.default_rng([seed, 12]).normal(0.0, 1.0, (4, len(scale))))
             ctrl = registry.create("controller", "mpc")
             s_prev = feat.encode(prev)
             s_star = s_prev + 1.0
@@ -524,7 +526,7 @@ class BenchCenterlineTask(Plugin):
             bad = 0
             for _ in range(tc.loop_steps):
                 t0 = time.perf_counter()
-                obs, u = move(obs)
+                obs, u = _random_move(b, rng, scale)
                 t1 = time.perf_counter()
                 try:
                     c = centerline_of(obs, ex, prev)
