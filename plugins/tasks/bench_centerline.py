@@ -37,15 +37,21 @@
    cable's mask loses their pixels. Coverage of the cut mask's skeleton (``coverage``) and of
    the whole cable's skeleton (``coverage_whole``: the bridges across the gaps count), gaps
    bridged per mask, time.
-4. Artifacts: ``bench_centerline.md`` (the tables, with the paper's Table 4 and mBEST's
+4. **In the loop** (``loop_steps`` > 0): per extractor, ``loop_steps`` steps of a random
+   motion of the sim backend (``loop_layout``) with ``observation: image``: the sim step
+   with the render, the extraction through the loop's ``centerline_of`` (with the previous
+   centerline), a PCA encoding and an R1 update + MPC command, timed apart (medians per
+   step) and as ``loop_steps_per_s_<name>`` (steps / total time); the render alone is
+   timed on the same shape once more (``loop_render_ms_<name>``). See ``_in_loop``.
+5. Artifacts: ``bench_centerline.md`` (the tables, with the paper's Table 4 and mBEST's
    published figures beside ours), ``bench_centerline.json``, a figure of one frame per
    difficulty with the extracted curves.
 
 Summary metrics: ``extract_ms_<name>`` and ``centerline_error_px_<name>`` on clean frames,
 ``extract_ms`` / ``centerline_error_px`` for the first extractor (DESIGN.md names), the same
-per level as ``<metric>_<name>_<level>``, ``real_<measure>_<name>`` and
-``gaps_<measure>_<name>``. Timing depends on the machine and its load; it is logged, never
-asserted.
+per level as ``<metric>_<name>_<level>``, ``real_<measure>_<name>``,
+``gaps_<measure>_<name>``, ``loop_steps_per_s_<name>`` and ``loop_<part>_ms_<name>``.
+Timing depends on the machine and its load; it is logged, never asserted.
 """
 
 from __future__ import annotations
@@ -323,6 +329,7 @@ class BenchCenterlineTask(Plugin):
                     metrics[f"{prefix}_{k}_{name}"] = v
         for name, r in loop.items():
             metrics[f"loop_steps_per_s_{name}"] = r["steps_per_s"]
+            metrics[f"loop_cpu_steps_per_s_{name}"] = r["cpu_steps_per_s"]
             for k in ("step_ms", "render_ms", "observe_ms", "encode_ms", "control_ms"):
                 metrics[f"loop_{k}_{name}"] = r[k]
             metrics[f"loop_bad_frames_{name}"] = r["bad_frames"]
@@ -495,7 +502,9 @@ class BenchCenterlineTask(Plugin):
         the loop's own call, with the previous centerline), the encoding (PCA, p = 4,
         fitted on the first 30 extracted centerlines, untimed) and the control (an R1
         update and an MPC command). ``steps_per_s`` = steps / (sum of the per-step times
-        less the separate render). Bad frames (ObservationError) count as steps."""
+        less the separate render); ``cpu_steps_per_s`` the same from this thread's CPU time
+        (less sensitive to other load on the machine). Bad frames (ObservationError) count
+        as steps."""
         if tc.loop_steps <= 0:
             return {}
         from rodexp import registry
@@ -523,8 +532,9 @@ class BenchCenterlineTask(Plugin):
             s_prev = feat.encode(prev)
             s_star = s_prev + 1.0
             t = {k: [] for k in ("step", "render", "observe", "encode", "control")}
-            bad = 0
+            bad, cpu = 0, 0.0
             for _ in range(tc.loop_steps):
+                c0 = time.thread_time()
                 t0 = time.perf_counter()
                 obs, u = _random_move(b, rng, scale)
                 t1 = time.perf_counter()
@@ -539,6 +549,7 @@ class BenchCenterlineTask(Plugin):
                 J = est.update(np.asarray(obs.info.get("u_applied", u)), s_k - s_prev)
                 ctrl.command(s_k, s_star, J)
                 t4 = time.perf_counter()
+                cpu += time.thread_time() - c0
                 b.camera_.render(b.sol_.points, b.ends_, rng=np.random.default_rng(0))
                 t5 = time.perf_counter()
                 for k, dt in (("step", t1 - t0), ("observe", t2 - t1), ("encode", t3 - t2),
@@ -549,6 +560,7 @@ class BenchCenterlineTask(Plugin):
             total = sum(sum(t[k]) for k in ("step", "observe", "encode", "control"))
             out[name] = {f"{k}_ms": float(np.median(v)) for k, v in t.items()}
             out[name]["steps_per_s"] = 1e3 * tc.loop_steps / max(total, 1e-9)
+            out[name]["cpu_steps_per_s"] = tc.loop_steps / max(cpu, 1e-9)
             out[name]["bad_frames"] = float(bad)
         return out
 
@@ -584,11 +596,12 @@ class BenchCenterlineTask(Plugin):
         if loop:
             lines += ["", f"## In the loop ({tc.loop_layout}, {tc.loop_steps} steps of a random "
                       "motion, sim backend with the camera; medians per step)", "",
-                      "| extractor | steps/s | sim step + render ms | of it render ms | "
-                      "observe ms | encode ms | control ms | bad frames |",
-                      "|---|---|---|---|---|---|---|---|"]
+                      "| extractor | steps/s (wall) | steps/s (CPU) | sim step + render ms | "
+                      "of it render ms | observe ms | encode ms | control ms | bad frames |",
+                      "|---|---|---|---|---|---|---|---|---|"]
             for n, r in loop.items():
-                lines.append(f"| {n} | {r['steps_per_s']:.0f} | {r['step_ms']:.2f} | "
+                lines.append(f"| {n} | {r['steps_per_s']:.0f} | {r['cpu_steps_per_s']:.0f} | "
+                             f"{r['step_ms']:.2f} | "
                              f"{r['render_ms']:.2f} | {r['observe_ms']:.2f} | "
                              f"{r['encode_ms']:.3f} | {r['control_ms']:.3f} | "
                              f"{int(r['bad_frames'])} |")

@@ -49,7 +49,7 @@ def test_bench_runs_and_reports(tmp_path, real):
         pytest.skip("shared photographs not available")
     task = registry.create("task", "bench_centerline", n_frames=2, real_max_images=real,
                            difficulties=["clean", "occlusion", "crossed", "noise150"],
-                           warmup=0, plots=False)
+                           warmup=0, plots=False, loop_steps=8)
     ctx = Ctx(tmp_path)
     m = task.run(ctx)
     for name in ("som", "kmeans", "thinning"):
@@ -60,6 +60,11 @@ def test_bench_runs_and_reports(tmp_path, real):
         # a rod under another rod: bridged, within a few px
         assert m[f"ordered_error_worst_px_{name}_crossed"] <= 3.0
         assert m[f"failures_{name}_noise150"] == 2 and m[f"wrong_{name}_noise150"] == 0
+        # in the loop: every part timed, the steps/s consistent with them, no bad frame
+        parts = [m[f"loop_{k}_ms_{name}"] for k in ("step", "observe", "encode", "control")]
+        assert all(x > 0 for x in parts) and m[f"loop_bad_frames_{name}"] == 0
+        assert 0.3 < m[f"loop_steps_per_s_{name}"] * sum(parts) / 1e3 < 3.0
+        assert 0 < m[f"loop_render_ms_{name}"] < m[f"loop_step_ms_{name}"]
         if real:
             assert 0.9 <= m[f"real_coverage_{name}"] <= 1.0
             assert 0.0 <= m[f"gaps_coverage_{name}"] <= 1.0
@@ -67,6 +72,7 @@ def test_bench_runs_and_reports(tmp_path, real):
     assert m["extract_ms"] == m["extract_ms_som"]
     md = ctx.texts["bench_centerline.md"]
     assert "1.68 s" in md and "| som | clean |" in md
+    assert "## In the loop (paper_sim, 8 steps" in md
     if real:
         assert "| mbest_s1 (one cable, self-crossing loops) | 0.997 (worst 0.92), 22 ms" in md
     assert (tmp_path / "bench_centerline.json").exists()
@@ -75,9 +81,9 @@ def test_bench_runs_and_reports(tmp_path, real):
 def test_missing_real_data_is_skipped_with_a_note(tmp_path):
     task = registry.create("task", "bench_centerline", n_frames=1, difficulties=["clean"],
                            extractors=["thinning"], real_data_dir=str(tmp_path / "nope"),
-                           warmup=0, plots=False)
+                           warmup=0, plots=False, loop_steps=0)
     ctx = Ctx(tmp_path)
     m = task.run(ctx)
-    assert "real_coverage_thinning" not in m
+    assert "real_coverage_thinning" not in m and "loop_steps_per_s_thinning" not in m
     assert ctx.tags.get("rodexp.bench_centerline.real") == "missing"
     assert "not found" in ctx.texts["bench_centerline.md"]
