@@ -42,7 +42,9 @@ Diagnostics of the last call are in ``last_info_``: ``n_mask_pixels``, ``ms`` (w
 ``min_loop_px`` pixels in the rod mask: each closed loop of a self-crossing rod encloses
 one), ``n_crossings`` (self-crossings of the output chain: a path through a loop crosses
 itself once per loop), ``self_crossing`` (either of the two), the route's
-``crossings_resolved``, ``gaps_bridged``, ``gap_px`` and ``route_dropped_px``,
+``crossings_resolved``, ``gaps_bridged`` (a splice's two bridges included), ``gap_px``,
+``pieces_spliced`` (pieces spliced into the route: loops whose crossing is hidden) and
+``route_dropped_px``,
 ``interpolated`` ((N,) bool: output points off the rod mask, i.e. on a bridged gap),
 ``plausibility`` (the measured values) and ``implausible`` (the reason, when rejected),
 plus extractor-specific keys. ``warnings_`` counts calls that saw a self-crossing rod.
