@@ -163,10 +163,11 @@ class RouteConfig:
     def validate(self) -> None:
         for k in ("downsample_width_px", "spur_w", "merge_w", "tangent_w", "max_gap_w",
                   "max_gap_frac", "max_gap_turn_rad", "max_gap_curvature_w",
-                  "marker_reach_w", "splice_max_gap_w"):
+                  "marker_reach_w", "splice_max_gap_w", "splice_turn_rad"):
             if not getattr(self, k) > 0:
                 raise ValueError(f"route.{k} must be > 0, got {getattr(self, k)}")
-        for k in ("trim_w", "unpaired_cost", "max_pair_cost", "min_piece_w"):
+        for k in ("trim_w", "unpaired_cost", "max_pair_cost", "min_piece_w", "splice_min_w",
+                  "overlap_end_w", "overlap_end_turn_rad"):
             if getattr(self, k) < 0:
                 raise ValueError(f"route.{k} must be >= 0, got {getattr(self, k)}")
         if not 1 <= self.max_downsample <= 8:

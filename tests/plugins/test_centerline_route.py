@@ -179,6 +179,10 @@ def test_another_cables_loop_is_not_spliced():
     assert rt.info["pieces_spliced"] == 0 and rt.info["gaps_bridged"] == 0
     assert rt.info["route_chains"] == 3
     assert np.all(np.abs(rt.points[:, 1] - 300) < 6)  # the rod only
+    # the turn limit is what keeps the U out (a plain bridge's 92 deg would splice it)
+    assert route(m > 0, RouteConfig(splice_turn_rad=1.6)).info["pieces_spliced"] == 1
+    with pytest.raises(ValueError, match="splice_turn_rad"):
+        RouteConfig(splice_turn_rad=0.0).validate()
 
 
 def test_pairing_and_hermite():
