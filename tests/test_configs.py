@@ -123,6 +123,20 @@ def test_plugin_yaml_restates_no_default(group, option):
     assert "_self_" in entries
 
 
+def test_nested_group_yaml_restates_no_default():
+    """conf/centerline/{mask,route,plausibility}/default.yaml document their dataclass's
+    fields (MaskConfig, RouteConfig, PlausibilityConfig, nested in every extractor's schema)
+    in comments and set no value."""
+    import yaml
+
+    nested = sorted(CONF.glob("*/*/*.yaml"))
+    assert nested, "no nested group files found"
+    for path in nested:
+        if path.parts[-3] in ("hydra", "experiment"):
+            continue
+        assert not yaml.safe_load(path.read_text()), f"{path} sets values"
+
+
 def test_schema_nodes_are_the_dataclass_defaults():
     """The stored schema node is the dataclass (name added): what every YAML starts from."""
     from hydra.core.config_store import ConfigStore
