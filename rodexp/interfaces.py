@@ -271,11 +271,68 @@ class Controller(Protocol):
     def command(self, s: np.ndarray, s_star: np.ndarray, J: np.ndarray) -> np.ndarray: ...
 
 
+# -- optional abilities of a backend ---------------------------------------------------------
+# A backend needs only :class:`Backend`. What else the loop and the tasks use is declared here,
+# one small protocol per ability, and asked for with ``isinstance(backend, Ability)`` (never
+# with getattr / hasattr). ``tests/contracts/test_backend_contract.py`` checks that every
+# registered backend that declares an ability (passes the isinstance test) carries it out.
+
+
 @runtime_checkable
 class ConstrainedBackend(Protocol):
-    """A backend that states its limits (optional ability; the loop uses it when present)."""
+    """A backend that states its limits (optional ability; the loop uses it when present):
+    ``step_constraints(max_step (q,)) -> StepConstraints`` at the current pose."""
 
     def step_constraints(self, max_step: np.ndarray) -> StepConstraints: ...
+
+
+@runtime_checkable
+class AngularDofs(Protocol):
+    """A backend that says which DOFs are angles: ``dof_is_angular`` (q,) bool, True for a
+    rotation (rad), False for a translation (m). Without it every DOF counts as linear."""
+
+    dof_is_angular: np.ndarray
+
+
+@runtime_checkable
+class KnownRodLength(Protocol):
+    """A backend that knows the rod's length ``rod_length_m`` (m; the unit of relative
+    tolerances and of the sampled targets' scale)."""
+
+    rod_length_m: float
+
+
+@runtime_checkable
+class SamplingBackend(Protocol):
+    """A backend that draws random feasible poses: ``sample_r(rng) -> r (q,)`` within its
+    workspace and limits (the targets of random motions, datasets and target shapes)."""
+
+    def sample_r(self, rng: np.random.Generator) -> np.ndarray: ...
+
+
+@runtime_checkable
+class MovingBackend(Protocol):
+    """A backend that moves to a pose: ``move_to(r_target (q,), max_steps=None) ->
+    Observation``, quasi-statically in increments within its step limits (at most
+    ``max_steps`` of them); the observation's ``r`` is where it arrived."""
+
+    def move_to(self, r_target: np.ndarray, max_steps: int | None = None) -> Observation: ...
+
+
+@runtime_checkable
+class WatchdogBackend(Protocol):
+    """A backend with a watchdog: ``report_lost(reason)`` stops the motion and refuses any
+    further one until reset (the loop calls it when the rod is lost from view)."""
+
+    def report_lost(self, reason: str = ...) -> None: ...
+
+
+def angular_mask(backend: Any) -> np.ndarray:
+    """(q,) bool: which DOFs of ``backend`` are angles (:class:`AngularDofs`; all False, i.e.
+    linear, for a backend that does not say)."""
+    if isinstance(backend, AngularDofs):
+        return np.asarray(backend.dof_is_angular, dtype=bool)
+    return np.zeros(int(backend.q), dtype=bool)
 
 
 @runtime_checkable

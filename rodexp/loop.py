@@ -24,11 +24,16 @@ import numpy as np
 
 from rodexp import metrics
 from rodexp.interfaces import (
+    ConstrainedBackend,
     InfeasibleCommandError,
     Observation,
     ObservationError,
+    SamplingBackend,
     SolverError,
+    WatchdogBackend,
+    angular_mask,
 )
+from rodexp.jacobian_init import axis_moves, jacobian_from_moves
 from rodexp.qp import project
 
 
@@ -148,28 +153,41 @@ def saturate(
     """Limit a command per DOF: |u_i| <= max_linear (m) or max_angular (rad) per step.
 
     Returns (u_saturated, was_saturated). Non-finite commands raise ValueError: a NaN must
-    never reach a robot.
+    never reach a robot. :func:`saturate_to` with the per-DOF limits.
+    """
+    if type(max_linear) in (float, int) and type(max_angular) in (float, int):
+        # a few DOFs: a list of plain floats costs a fraction of the NumPy calls
+        angular = np.asarray(is_angular, dtype=bool).reshape(-1).tolist()
+        limits: Any = [max_angular if a else max_linear for a in angular]
+    else:
+        limits = np.where(np.asarray(is_angular, dtype=bool), max_angular, max_linear)
+    return saturate_to(u, limits, mode)
+
+
+def saturate_to(
+    u: np.ndarray, limits: Any, mode: str = "scale", slack: float = 0.0
+) -> tuple[np.ndarray, bool]:
+    """Limit a command to ``|u_i| <= limits_i``, u and limits (q,) (m or rad per step).
+
+    ``scale`` divides the whole command by its worst ratio ``max_i |u_i| / limits_i`` (the
+    direction kept), ``clip`` clips each DOF on its own; a command whose worst ratio is at
+    most ``1 + slack`` passes unchanged. The one implementation of saturation: the loop
+    (:func:`saturate`) and the UR5's safety layer (its speed limit) both use it.
+    Returns (u_saturated, was_saturated); a non-finite command raises ValueError.
     """
     import math
 
     u = np.asarray(u, dtype=float)
-    if (
-        u.ndim == 1
-        and u.size <= 8
-        and type(max_linear) in (float, int)
-        and type(max_angular) in (float, int)
-        and max_linear > 0
-        and max_angular > 0
-    ):
+    bound = 1.0 + slack
+    if u.ndim == 1 and u.size <= 8:
         # a few DOFs: plain Python floats cost a fraction of the NumPy calls below
+        lims = limits.tolist() if isinstance(limits, np.ndarray) else list(limits)
         ul = u.tolist()
-        angular = np.asarray(is_angular, dtype=bool).reshape(-1).tolist()
-        if len(angular) == len(ul):
+        if len(lims) == len(ul) and all(type(x) in (float, int) and x > 0 for x in lims):
             if not all(map(math.isfinite, ul)):
                 raise ValueError(f"controller produced a non-finite command {u!r}")
-            lims = [max_angular if a else max_linear for a in angular]
             worst = max(map(lambda x, lim: abs(x) / lim, ul, lims), default=0.0)
-            if worst <= 1.0:
+            if worst <= bound:
                 return u, False
             if mode == "scale":
                 return u / worst, True
@@ -178,10 +196,10 @@ def saturate(
             raise ValueError(f"saturation mode {mode!r} not in ('scale', 'clip')")
     if not np.all(np.isfinite(u)):
         raise ValueError(f"controller produced a non-finite command {u!r}")
-    limits = np.where(np.asarray(is_angular, dtype=bool), max_angular, max_linear)
+    limits = np.asarray(limits, dtype=float)
     ratio = np.abs(u) / limits
     worst = float(ratio.max()) if ratio.size else 0.0
-    if worst <= 1.0:
+    if worst <= bound:
         return u, False
     if mode == "scale":
         return u / worst, True
@@ -208,11 +226,8 @@ def centerline_of(
         c = np.asarray(observe(obs.image, obs.info or {}, previous), dtype=float)
     elif extractor is not None and obs.image is not None:
         ref = obs.info.get("reference_px") if obs.info else None
-        if ref is not None:
-            try:
-                raw = extractor.extract(obs.image, reference_px=ref)
-            except TypeError:  # an extractor without the optional argument
-                raw = extractor.extract(obs.image)
+        if ref is not None and takes_reference_px(extractor):
+            raw = extractor.extract(obs.image, reference_px=ref)
         else:
             raw = extractor.extract(obs.image)
         c = np.asarray(raw, dtype=float)
@@ -232,12 +247,37 @@ def centerline_of(
     return c
 
 
+def takes_reference_px(extractor: Any) -> bool:
+    """Whether ``extractor.extract`` accepts the optional keyword ``reference_px`` (the
+    pixel to start the ordering from), decided from its signature: a parameter of that name,
+    or ``**kwargs``. (Not by calling and catching TypeError, which would also swallow a
+    TypeError raised inside the extractor.)"""
+    import inspect
+
+    try:
+        params = inspect.signature(extractor.extract).parameters.values()
+    except (TypeError, ValueError):  # no signature to read (a builtin): pass only the image
+        return False
+    return any(
+        (p.name == "reference_px" and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY))
+        or p.kind == p.VAR_KEYWORD
+        for p in params
+    )
+
+
 def random_target_motion(
     backend: Any, obs: Observation, rng: np.random.Generator, limits: np.ndarray
 ) -> Iterator[Observation]:
     """Endless random motion from ``obs``: a random feasible target (``backend.sample_r``),
     reached in equal increments no larger than ``limits`` (q,) per DOF, then the next one.
-    Yields the observation after every increment (for datasets and feature fitting)."""
+    Yields the observation after every increment (for datasets and feature fitting).
+
+    The one random-target motion of the code base: feature fitting, the ``generate`` task's
+    single walk (mode ``targets``) and the UR5's dataset collection all move this way."""
+    if not isinstance(backend, SamplingBackend):
+        raise TypeError(
+            f"random motion needs a backend that samples feasible poses (sample_r), got "
+            f"{type(backend).__name__}")
     r = np.asarray(obs.r, dtype=float)
     while True:
         delta = np.asarray(backend.sample_r(rng), dtype=float) - r
@@ -280,28 +320,22 @@ def initial_jacobian(
     Returns (J_0, the observation after exploring).
     """
     q = backend.q
-    is_ang = np.asarray(getattr(backend, "dof_is_angular", np.zeros(q, bool)), dtype=bool)
-    amp = np.where(is_ang, init.amplitude_rad, init.amplitude_m)
+    amp = np.where(angular_mask(backend), init.amplitude_rad, init.amplitude_m)
     rng = np.random.default_rng(init.seed)
     if init.method == "identity":
         return np.eye(p, q), obs
     if init.method == "random":
         return rng.normal(scale=1.0 / np.sqrt(q), size=(p, q)), obs
     n_moves = init.n_moves if init.n_moves > 0 else 2 * q
-    moves = []
-    for i in range(min(n_moves, 2 * q)):
-        d = np.zeros(q)
-        d[i // 2] = 1.0 if i % 2 == 0 else -1.0
-        moves.append(d)
+    moves = axis_moves(amp)[:n_moves]
     while len(moves) < n_moves:
         d = rng.normal(size=q)
-        moves.append(d / np.abs(d).max())
+        moves.append(d / np.abs(d).max() * amp)
     c_prev = centerline_of(obs, extractor)
     s_prev = encode(features, c_prev)
     U, Y = [], []
     total = np.zeros(q)
-    for d in moves:
-        u = d * amp
+    for u in moves:
         obs = backend.apply(u)
         c_prev = centerline_of(obs, extractor, previous=c_prev)
         s = encode(features, c_prev)
@@ -309,8 +343,6 @@ def initial_jacobian(
         Y.append(s - s_prev)
         s_prev = s
         total += u
-    from rodexp.plugins.estimators.init import jacobian_from_moves
-
     J0 = jacobian_from_moves(np.array(U), np.array(Y))  # least squares; rank-checked
     if init.return_to_start and np.any(total != 0):
         obs = backend.apply(-total)
@@ -330,9 +362,9 @@ class _Run:
         self.c_star = c_star
         self.s_star = encode(features, c_star)
         q = backend.q
-        self.is_ang = np.asarray(getattr(backend, "dof_is_angular", np.zeros(q, bool)), bool)
+        self.is_ang = angular_mask(backend)
         self.max_step = np.where(self.is_ang, cfg.max_angular_step_rad, cfg.max_linear_step_m)
-        self.constrained = callable(getattr(backend, "step_constraints", None))
+        self.constrained = isinstance(backend, ConstrainedBackend)
         # J0 None: a planner run that estimates J_0 where its path ends (see servo)
         self.J0 = np.zeros((self.s_star.size, q)) if J0 is None else np.array(J0, dtype=float)
         self.j_ready = J0 is not None  # the estimator holds an estimate
@@ -396,9 +428,8 @@ class _Run:
             if cfg.on_bad_observation == "abort" or self.bad_in_row > cfg.max_bad_frames:
                 self.reason = "bad_observation"
                 self.message = f"{self.bad_in_row} bad frame(s): {exc}"
-                report_lost = getattr(backend, "report_lost", None)
-                if callable(report_lost):  # a robot's watchdog: stop, latch until reset
-                    report_lost(self.message)
+                if isinstance(backend, WatchdogBackend):  # stop, latch until reset
+                    backend.report_lost(self.message)
                 return False
             self.holding = cfg.on_bad_observation == "hold"
             return True
@@ -539,14 +570,9 @@ def _explore(run: _Run, init: JacobianInit) -> bool:
     """J_0 at the current pose by exploratory +a/-a moves along each DOF (the same moves as
     :func:`initial_jacobian`), each one a counted step of the run; the estimator restarts
     from it. Returns False when the run must end."""
-    q = run.backend.q
     amp = np.where(run.is_ang, init.amplitude_rad, init.amplitude_m)
-    from rodexp.plugins.estimators.init import jacobian_from_moves
-
     U, Y = [], []
-    for i in range(2 * q):
-        u = np.zeros(q)
-        u[i // 2] = amp[i // 2] if i % 2 == 0 else -amp[i // 2]
+    for u in axis_moves(amp):
         cons = run.constraints()
         if cons is not None and cons.violation(u) > 0:
             u = -u  # explore away from a limit

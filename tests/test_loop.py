@@ -313,3 +313,94 @@ def test_a_target_aborted_for_bad_frames_trips_the_robots_watchdog():
                      feats.W @ rod.B)
     assert res.reason == "bad_observation" and "5 bad frame(s)" in rod.lost
     assert all(np.all(u == 0) for u in rod.commands[3:])  # held still meanwhile
+
+
+def _image_obs(ref=(3.0, 4.0)):
+    return Observation(r=np.zeros(2), image=np.zeros((8, 8, 3), np.uint8),
+                       info={"reference_px": np.array(ref)})
+
+
+LINE = np.column_stack([np.arange(5.0), np.zeros(5)])
+
+
+def test_centerline_of_passes_reference_px_only_to_an_extractor_that_takes_it():
+    seen = {}
+
+    class WithRef:
+        def extract(self, image, reference_px=None):
+            seen["ref"] = reference_px
+            return LINE
+
+    class WithKwargs:
+        def extract(self, image, **options):
+            seen["kw"] = options
+            return LINE
+
+    class ImageOnly:
+        def extract(self, image):
+            seen["only"] = True
+            return LINE
+
+    for ex in (WithRef(), WithKwargs(), ImageOnly()):
+        np.testing.assert_array_equal(loop.centerline_of(_image_obs(), ex), LINE)
+    np.testing.assert_array_equal(seen["ref"], [3.0, 4.0])
+    np.testing.assert_array_equal(seen["kw"]["reference_px"], [3.0, 4.0])
+    assert seen["only"] is True
+    assert loop.takes_reference_px(WithRef()) and loop.takes_reference_px(WithKwargs())
+    assert not loop.takes_reference_px(ImageOnly())
+
+
+def test_a_type_error_inside_an_extractor_propagates():
+    """A TypeError raised by the extractor's own code is a bug to see, not a sign that the
+    optional argument is missing: it must not be swallowed (nor the call repeated)."""
+    calls = []
+
+    class Broken:
+        def extract(self, image, reference_px=None):
+            calls.append(reference_px)
+            return np.zeros(5) + "text"  # TypeError inside the extractor
+
+    class BrokenImageOnly:
+        def extract(self, image):
+            calls.append(None)
+            raise TypeError("inner bug")
+
+    with pytest.raises(TypeError):
+        loop.centerline_of(_image_obs(), Broken())
+    assert len(calls) == 1
+    with pytest.raises(TypeError, match="inner bug"):
+        loop.centerline_of(_image_obs(), BrokenImageOnly())
+    assert len(calls) == 2
+
+
+@pytest.mark.parametrize("q", [3, 12])  # the plain-float path and the NumPy path
+def test_saturate_to_per_dof_limits_with_slack(q):
+    limits = np.linspace(0.01, 0.1, q)
+    u = 2.0 * limits * np.where(np.arange(q) % 2, -1.0, 1.0)
+    u[0] = 3.0 * limits[0]
+    v, sat = loop.saturate_to(u, limits)
+    assert sat
+    np.testing.assert_allclose(v, u / 3.0, rtol=1e-15)
+    v, sat = loop.saturate_to(u, limits, "clip")
+    np.testing.assert_allclose(np.abs(v), limits, rtol=1e-15)
+    at = limits * (1 + 1e-13)  # over the limit by a hair: passes only with the slack
+    assert loop.saturate_to(at, limits)[1]
+    v, sat = loop.saturate_to(at, limits, slack=1e-12)
+    assert not sat and np.array_equal(v, at)
+    with pytest.raises(ValueError, match="saturation mode 'fast' not in"):
+        loop.saturate_to(u, limits, "fast")
+    with pytest.raises(ValueError, match="non-finite"):
+        loop.saturate_to(np.full(q, np.inf), limits)
+
+
+def test_saturate_is_saturate_to_bit_for_bit():
+    rng = np.random.default_rng(5)
+    is_ang = np.array([0, 0, 1, 0, 0, 1], bool)
+    limits = np.where(is_ang, 0.1, 0.01)
+    for _ in range(200):
+        u = rng.normal(scale=0.02, size=6) * np.where(is_ang, 10.0, 1.0)
+        for mode in ("scale", "clip"):
+            a, sa = loop.saturate(u, is_ang, 0.01, 0.1, mode)
+            b, sb = loop.saturate_to(u, limits, mode)
+            c, sc = loop.saturate(u, is_ang, np.float64(0.01), np.float64(0.1), mode)
+            assert sa == sb == sc and np.array_equal(a, b) and np.array_equal(a, c)

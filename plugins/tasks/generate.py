@@ -21,8 +21,12 @@ seed (the same targets, increments and equilibria, to solver tolerance), but 64 
 625 shapes are a different *sample* than one walk of 40,000 shapes: every walk starts at the
 start pose, so shapes near it are more frequent, and the workspace is covered by 64
 independent chains instead of one. ``walks=1`` gives the single walk, solved one shape at a
-time, bit for bit the datasets of earlier versions (the default before batching). What was
-used is in the metadata (``task_config.walks``, ``motion``), beside the checksum.
+time (the default before batching); in mode ``targets`` it is the loop's
+:func:`rodexp.loop.random_target_motion` (equal increments ``delta / n``), the motion feature
+fitting uses too. Datasets of rodexp <= 0.1 took each increment to the waypoint
+``r + (i / n) delta`` instead: the same targets and poses to rounding (at most 1e-15 m in R,
+3e-14 m in C over 400 shapes), not the same bits, so their checksums differ. What was used
+is in the metadata (``task_config.walks``, ``motion``), beside the checksum.
 
 The arrays ``C`` (M, N, 2), ``R`` (M, q) and ``ends`` (M, 2, 3) are saved as
 ``<run_dir>/<filename>.npz`` with a ``.json`` metadata file (format version, config, seed, code
@@ -41,7 +45,15 @@ from typing import Any
 
 import numpy as np
 
-from rodexp.interfaces import InfeasibleCommandError, Plugin, RodexpError
+from rodexp.interfaces import (
+    InfeasibleCommandError,
+    KnownRodLength,
+    Plugin,
+    RodexpError,
+    SamplingBackend,
+    angular_mask,
+)
+from rodexp.loop import random_target_motion
 from rodexp.plugins.backends.sim.dataset import load_dataset, save_dataset
 
 __all__ = ["GenerateTask", "load_dataset", "generate_shapes", "generate_shapes_batched"]
@@ -118,8 +130,7 @@ def generate_shapes(
             f"{type(backend).__name__} returned none (a camera backend: collect a dataset "
             "with rodexp.plugins.backends.ur5.procedures.collect_dataset)")
     q = backend.q
-    is_ang = np.asarray(backend.dof_is_angular, dtype=bool)
-    limits = np.where(is_ang, step_rad, step_m)
+    limits = np.where(angular_mask(backend), step_rad, step_m)
     N = np.asarray(obs.centerline).shape[0]
     C = np.empty((n_samples, N, 2))
     R = np.empty((n_samples, q))
@@ -127,24 +138,13 @@ def generate_shapes(
     has_ends = hasattr(backend, "ends_from_r")
     snaps = 0
     stuck = 0
-    r = np.asarray(obs.r, dtype=float)
     k = 0
     bar = tqdm(total=n_samples, desc="generate", unit="shape", disable=not progress,
                mininterval=0.5)
-    target = r
-    n_sub, i_sub, delta = 0, 0, np.zeros(q)
+    motion = random_target_motion(backend, obs, rng, limits) if mode == "targets" else None
     while k < n_samples:
-        if mode == "targets":
-            if i_sub >= n_sub:
-                target = np.asarray(backend.sample_r(rng), dtype=float)
-                delta = target - r
-                n_sub = max(1, int(np.ceil(float(np.max(np.abs(delta) / limits)))))
-                i_sub = 0
-            i_sub += 1
-            waypoint = target if i_sub == n_sub else r + (i_sub / n_sub) * delta
-            obs = backend.apply(waypoint - np.asarray(obs.r, dtype=float))
-            if i_sub == n_sub:
-                r = np.asarray(obs.r, dtype=float)
+        if motion is not None:
+            obs = next(motion)
         else:
             for _ in range(20):
                 try:
@@ -174,7 +174,7 @@ class GenerateTask(Plugin):
         seed = cfg.seed if cfg.seed is not None else int(getattr(ctx, "seed", 0) or 0)
         check_backend(getattr(ctx, "cfg", None) or {})
         backend = ctx.create("backend")
-        if not hasattr(backend, "sample_r"):
+        if not isinstance(backend, SamplingBackend):
             raise GenerateError(
                 f"task 'generate' needs a backend with sample_r (the simulator), got "
                 f"{type(backend).__name__}"
@@ -200,7 +200,7 @@ class GenerateTask(Plugin):
             "seed": seed,
             "code_version": _code_version(),
             "dof_names": list(getattr(backend, "dof_names", [])),
-            "dof_is_angular": [bool(b) for b in getattr(backend, "dof_is_angular", [])],
+            "dof_is_angular": [bool(b) for b in angular_mask(backend)],
             "layout": getattr(backend.cfg, "layout", None),
             "rod": _backend_params(backend),
             "generate_s": gen_s,
@@ -248,7 +248,7 @@ def _backend_params(backend: Any) -> dict:
     out = {}
     if cfg is not None and dataclasses.is_dataclass(cfg):
         out = dataclasses.asdict(cfg)
-    out["rod_length_m"] = getattr(backend, "rod_length_m", None)
+    out["rod_length_m"] = backend.rod_length_m if isinstance(backend, KnownRodLength) else None
     out["n_points"] = getattr(backend, "n_points", None)
     return out
 

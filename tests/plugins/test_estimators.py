@@ -8,7 +8,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from rodexp.plugins.estimators import init, updates
+from rodexp import jacobian_init as init
+from rodexp.plugins.estimators import updates
 from rodexp.plugins.estimators.broyden import (
     BFGS,
     DFP,

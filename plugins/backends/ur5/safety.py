@@ -36,6 +36,7 @@ from rodexp.interfaces import (
     RodexpError,
     StepConstraints,
 )
+from rodexp.loop import saturate_to
 
 __all__ = [
     "SafetyError",
@@ -203,16 +204,12 @@ class SafetyLayer:
 
     # ------------------------------------------------------------------ commands
     def saturate(self, u: np.ndarray, mode: str | None = None) -> tuple[np.ndarray, bool]:
-        """Limit the increment so that |u_i| / period <= max speed of DOF i."""
+        """Limit the increment so that |u_i| / period <= max speed of DOF i (``scale`` or
+        ``clip``, default ``limits.saturation``; :func:`rodexp.loop.saturate_to`, with a
+        relative slack of 1e-12 so that a command exactly at the limit passes)."""
         lim = self.limits
-        step = lim.max_speed * lim.period_s
-        ratio = np.abs(u) / step
-        worst = float(ratio.max()) if ratio.size else 0.0
-        if worst <= 1.0 + 1e-12:
-            return u, False
-        if (mode or lim.saturation) == "scale":
-            return u / worst, True
-        return np.clip(u, -step, step), True
+        return saturate_to(u, lim.max_speed * lim.period_s, mode or lim.saturation,
+                           slack=1e-12)
 
     def check_command(self, u: Any, r: np.ndarray, saturation: str | None = None
                       ) -> tuple[np.ndarray, dict[str, Any]]:

@@ -1,9 +1,15 @@
 """Initial Jacobian J0 (paper Sec. 4.2): exploratory moves, least squares, simple guesses.
 
+A core algorithm of the servo loop (:func:`rodexp.loop.initial_jacobian` and the loop's
+exploration after a plan use it); it lives here, below every plugin, so that the core
+imports no plugin.
+
 The paper does not start from the identity: "the robot moves in the initial sampling area
 (the motions are ensured not to be collinear and close to the starting point) to initialize
-J0". ``exploratory_moves`` plans such moves, the caller applies them and records the feature
-changes, and ``jacobian_from_moves`` fits J0 by least squares.
+J0". :func:`axis_moves` gives the loop's moves (+a e_i, -a e_i along each DOF in turn),
+:func:`exploratory_moves` a general plan of such moves (pairs, then mixed directions); the
+caller applies them and records the feature changes, and :func:`jacobian_from_moves` fits J0
+by least squares.
 
 Shapes: U (n, q) one move u_i per row, Y (n, p) the feature changes y_i, J0 (p, q), with
 ``y_i ~ J0 u_i``, i.e. ``Y ~ U J0^T``.
@@ -16,12 +22,26 @@ from collections.abc import Sequence
 import numpy as np
 
 __all__ = [
+    "axis_moves",
     "exploratory_moves",
     "jacobian_from_moves",
     "identity_jacobian",
     "random_jacobian",
     "zero_jacobian",
 ]
+
+
+def axis_moves(amplitude: np.ndarray) -> list[np.ndarray]:
+    """The 2q moves ``+a_i e_i, -a_i e_i`` for i = 1..q, in that order (each DOF out and
+    back): amplitude (q,) the per-DOF a_i (m or rad) -> 2q moves u (q,). Their span is
+    every DOF direction, and applied one after the other they end where they started."""
+    a = np.asarray(amplitude, dtype=float).reshape(-1)
+    moves = []
+    for i in range(2 * a.size):
+        u = np.zeros(a.size)
+        u[i // 2] = a[i // 2] if i % 2 == 0 else -a[i // 2]
+        moves.append(u)
+    return moves
 
 
 def exploratory_moves(
