@@ -313,7 +313,7 @@ def dataset_checksum(ref: str, cache_dir: str | Path, uri: str | None = None,
     """The SHA-256 recorded in the dataset's metadata (cheap: no array is read). With
     ``expected`` (:func:`expected_centerlines`), a dataset of another N or other units than
     the run's centerlines is refused here, naming both."""
-    from rodexp.plugins.backends.sim.dataset import DatasetError, load_dataset
+    from rodexp.data import DatasetError, load_dataset
 
     npz, _ = dataset_path(ref, cache_dir, uri)
     json_path = npz.with_suffix(".json")
@@ -367,7 +367,7 @@ def expected_centerlines(cfg: Any) -> Expected:
 
 def check_dataset_fits(meta: dict, expected: Expected, path: Any) -> None:
     """Refuse a dataset whose N or centerline units differ from the run's (DatasetError)."""
-    from rodexp.plugins.backends.sim.dataset import DatasetError
+    from rodexp.data import DatasetError
 
     n = meta.get("n_points")
     if expected.n_points is not None and n is not None and int(n) != expected.n_points:
@@ -387,7 +387,7 @@ def check_dataset_fits(meta: dict, expected: Expected, path: Any) -> None:
 def load_dataset_ref(ref: str, cache_dir: str | Path,
                      uri: str | None = None) -> tuple[Any, Any, dict, DatasetInfo]:
     """Load and verify (checksum) the dataset ``ref``. Returns ``(C, R, meta, info)``."""
-    from rodexp.plugins.backends.sim.dataset import load_dataset
+    from rodexp.data import load_dataset
 
     npz, r = dataset_path(ref, cache_dir, uri)
     C, R, meta = load_dataset(npz, verify=True)

@@ -1,30 +1,35 @@
-"""What several tasks share: fitting (and caching) the features, and cached datasets.
+"""The features of a servo task's run, fitted and cached, and the planner's shape library.
+
+What ``deform``, ``validate_jacobian``, ``landscape`` and ``train_features`` share, and only
+that:
 
 * :class:`FitSettings` / :func:`fitted_features`: the features plugin of a run, fitted on
   random-motion shapes or on a dataset from ``generate`` (``fit.dataset``), or a trained model
   loaded from a file or a ``train_features`` run (``fit.model``); fits are cached under
-  ``outputs/cache/features/<hash>``.
-* :func:`generated_dataset`: a ``generate``-style dataset made in-process and cached under
-  ``outputs/cache/datasets/<hash>`` (used by ``train_features`` when no dataset is named).
+  ``outputs/cache/features/<hash>``;
+* :func:`shape_library`: the shapes those features were fitted on, with their poses (the
+  planner's :class:`~rodexp.interfaces.ShapeLibrary`);
+* :func:`observation_extractor`: the centerline extractor a run's loop needs (None in the
+  direct path).
 
-Both caches are written into a temporary folder that is renamed into place (atomic), and the
-dataset cache is built under a file lock, so parallel jobs of a sweep neither collide nor
-generate the same data twice.
+The building blocks (cache keys, atomic publishing, the dataset format, recording shapes
+along the random motion, JSON) are the core's :mod:`rodexp.data`; a cache entry is written
+into a temporary folder that is renamed into place, so parallel jobs of a sweep never see
+half of one.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from rodexp.data import config_key, plain_cfg, publish, random_motion_centerlines, staging_dir
 
 CACHE_VERSION = 1  # unchanged keys for random-motion fits; dataset fits add dataset_sha256
 
@@ -66,70 +71,12 @@ def fit_backend_node(cfg: Any, fit: FitSettings) -> dict[str, Any]:
 
     from rodexp import registry
 
-    node = _plain_cfg(cfg.backend)
+    node = plain_cfg(cfg.backend)
     if not fit.backend or fit.backend == node.get("name"):
         return node
     schema = registry.config_schema("backend", fit.backend)  # unknown name: did-you-mean
     known = {f.name for f in dataclasses.fields(schema)} if schema is not None else set()
     return {"name": fit.backend, **{k: v for k, v in node.items() if k in known}}
-
-
-def _plain_cfg(node: Any) -> Any:
-    from omegaconf import OmegaConf
-
-    try:
-        return OmegaConf.to_container(node, resolve=True)
-    except ValueError:
-        return node
-
-
-def random_motion_centerlines(
-    backend: Any, n: int, rng: np.random.Generator, max_step_m: float, max_step_rad: float,
-    extractor: Any = None, max_bad_frames: int = 10, with_segments: bool = False,
-) -> tuple[np.ndarray, ...]:
-    """Centerlines along a random motion through the workspace: random feasible targets
-    (``backend.sample_r``) reached quasi-statically in steps of at most the given sizes,
-    every intermediate shape recorded. With an ``extractor`` (camera observations) each
-    centerline is extracted from the frame, in pixels, as the servo loop will see it.
-
-    A frame whose centerline cannot be used (``ObservationError``: the extractor lost the
-    rod) is left out and the motion goes on, as the servo loop's bad-frame policy does; more
-    than ``max_bad_frames`` in a row stop the fit with an error naming the last problem.
-    Returns (C (n, N, 2), R (n, q)), and with ``with_segments`` also (n,) segment ids: a
-    left-out frame starts a new segment (the recorded shapes on either side are not
-    consecutive)."""
-    from itertools import islice
-
-    from rodexp.interfaces import ObservationError
-    from rodexp.loop import centerline_of, random_target_motion
-
-    obs = backend.reset()
-    limits = np.where(np.asarray(backend.dof_is_angular, dtype=bool), max_step_rad, max_step_m)
-    C, R, seg = [], [], []
-    segment, bad_in_row = 0, 0
-    motion = random_target_motion(backend, obs, rng, limits)
-    for obs in islice(motion, 50 * n):
-        try:
-            c = centerline_of(obs, extractor, previous=C[-1] if C and not bad_in_row else None)
-        except ObservationError as exc:
-            bad_in_row += 1
-            if bad_in_row > max_bad_frames:
-                raise ObservationError(
-                    f"fitting the features: {bad_in_row} bad frames in a row along the random "
-                    f"motion (last: {exc}); {len(C)} of {n} shapes recorded"
-                ) from exc
-            continue
-        if bad_in_row:
-            segment += 1
-            bad_in_row = 0
-        C.append(c)
-        R.append(np.asarray(obs.r, dtype=float))
-        seg.append(segment)
-        if len(C) == n:
-            break
-    if with_segments:
-        return np.array(C), np.array(R), np.array(seg, dtype=np.int64)
-    return np.array(C), np.array(R)
 
 
 def _cache_key(cfg: Any, fit: FitSettings, dataset_sha256: str | None = None) -> str:
@@ -139,13 +86,13 @@ def _cache_key(cfg: Any, fit: FitSettings, dataset_sha256: str | None = None) ->
     otherwise by the backend config and the random-motion settings."""
     payload: dict[str, Any] = {
         "version": CACHE_VERSION,
-        "features": _plain_cfg(cfg.features),
+        "features": plain_cfg(cfg.features),
     }
     if dataset_sha256 is not None:
         payload["dataset_sha256"] = dataset_sha256
     else:
         payload.update(_motion_payload(cfg, fit))
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
+    return config_key(payload)
 
 
 def _motion_payload(cfg: Any, fit: FitSettings) -> dict[str, Any]:
@@ -169,7 +116,7 @@ def _camera_extractor_cfg(cfg: Any) -> Any:
         backend.get("name") and getattr(registry.get_class("backend", backend["name"]),
                                         "observes_images", False)
     )
-    return _plain_cfg(cfg.get("centerline")) if image else None
+    return plain_cfg(cfg.get("centerline")) if image else None
 
 
 def observation_extractor(ctx: Any) -> Any:
@@ -243,17 +190,16 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
     gen_s = time.perf_counter() - t0
     features.fit(C.reshape(len(C), -1))
     fit_s = time.perf_counter() - t0 - gen_s
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=cache.parent))
+    tmp = staging_dir(cache)
     model_path = Path(features.save(tmp / "model"))
     if library is not None:  # the fitting shapes and their poses: a planner's library
         np.savez(tmp / LIBRARY_FILE, **library)
     (tmp / "meta.json").write_text(
         json.dumps({"model_file": model_path.name, "key": key, "n": len(C),
-                    "features": _plain_cfg(ctx.cfg.features), **data_meta})
+                    "features": plain_cfg(ctx.cfg.features), **data_meta})
     )
     artifacts.write_checked(tmp)  # [issue 19, integrity] seal the entry before publishing
-    _publish(tmp, cache)
+    publish(tmp, cache)
     info = {"features_source": "fitted", "key": key, "gen_s": gen_s, "fit_s": fit_s}
     return features, info
 
@@ -320,11 +266,10 @@ def shape_library(ctx: Any, fit: FitSettings, features: Any, dof_scale: np.ndarr
         else:
             data = _random_motion_library(ctx, fit)
             if fit.model:  # a folder of its own, written aside and renamed into place
-                folder.parent.mkdir(parents=True, exist_ok=True)
-                tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}-", dir=folder.parent))
+                tmp = staging_dir(folder)
                 np.savez(tmp / LIBRARY_FILE, **data)
                 artifacts.write_checked(tmp)
-                _publish(tmp, folder)
+                publish(tmp, folder)
             elif folder.is_dir():  # a features cache entry made before libraries were kept
                 tmp = folder / f".{LIBRARY_FILE}.{os.getpid()}.tmp.npz"
                 np.savez(tmp, **data)
@@ -338,112 +283,4 @@ def shape_library(ctx: Any, fit: FitSettings, features: Any, dof_scale: np.ndarr
 
 
 def _library_key(cfg: Any, fit: FitSettings) -> str:
-    payload = {"version": 1, **_motion_payload(cfg, fit)}
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def _publish(tmp: Path, dest: Path) -> None:
-    """Rename the finished folder ``tmp`` to ``dest`` (atomic); if a parallel job got there
-    first, keep theirs and drop ours."""
-    try:
-        os.rename(tmp, dest)
-    except OSError:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
-# -- datasets generated in-process ---------------------------------------------------------
-
-
-@dataclass
-class GenerateSettings:
-    """A dataset made in-process like the ``generate`` task: ``n_samples`` shapes, ``mode``
-    targets | walk, increments ``step_m`` / ``step_rad``, ``seed``."""
-
-    n_samples: int = 10000
-    mode: str = "targets"
-    step_m: float = 0.01
-    step_rad: float = 0.05
-    seed: int = 0
-
-
-def dataset_key(backend_cfg: Any, gen: GenerateSettings) -> str:
-    """Hash of the backend config and the generation settings (the dataset cache key)."""
-    import dataclasses
-
-    payload = {"version": 1, "backend": _plain_cfg(backend_cfg), **dataclasses.asdict(gen)}
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def generated_dataset(ctx: Any, gen: GenerateSettings) -> tuple[Path, str, bool]:
-    """The ``.npz`` of the dataset ``gen`` on this run's backend, from the cache
-    ``<cache_dir>/datasets/<key>/dataset.npz`` or generated now (with
-    :func:`rodexp.plugins.tasks.generate.generate_shapes`) and cached.
-
-    Parallel jobs asking for the same key wait on a file lock while one generates; the files
-    are written into a temporary folder renamed into place. Returns ``(npz path, key,
-    generated now)``; load it with ``load_dataset`` (which verifies the checksum)."""
-    import dataclasses
-
-    from rodexp.plugins.backends.sim.dataset import save_dataset
-    from rodexp.plugins.tasks.generate import generate_shapes
-
-    key = dataset_key(ctx.cfg.backend, gen)
-    root = Path(ctx.cache_dir) / "datasets"
-    dest = root / key
-    npz = dest / "dataset.npz"
-    if npz.exists():
-        return npz, key, False
-    root.mkdir(parents=True, exist_ok=True)
-    with _file_lock(root / f".{key}.lock"):
-        if npz.exists():  # made by a parallel job while we waited
-            return npz, key, False
-        backend = ctx.create("backend")
-        t0 = time.perf_counter()
-        try:
-            C, R, E, stats = generate_shapes(
-                backend, gen.n_samples, np.random.default_rng(gen.seed), gen.mode, gen.step_m,
-                gen.step_rad, progress=False,
-            )
-        finally:
-            backend.close()
-        meta = {
-            "task": "train_features (in-process generate)",
-            "task_config": dataclasses.asdict(gen),
-            "seed": gen.seed,
-            "backend": _plain_cfg(ctx.cfg.backend),
-            "cache_key": key,
-            "generate_s": time.perf_counter() - t0,
-            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            **stats,
-        }
-        tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=root))
-        save_dataset(tmp / "dataset", C, R, E, meta)
-        _publish(tmp, dest)
-    return npz, key, True
-
-
-class _file_lock:
-    """An exclusive ``fcntl`` lock on ``path`` (a no-op where fcntl does not exist)."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self._fh: Any = None
-
-    def __enter__(self) -> _file_lock:
-        self._fh = open(self.path, "a")  # noqa: SIM115 - closed in __exit__
-        try:
-            import fcntl
-
-            fcntl.flock(self._fh.fileno(), fcntl.LOCK_EX)
-        except ImportError:  # pragma: no cover - not POSIX
-            pass
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        try:
-            import fcntl
-
-            fcntl.flock(self._fh.fileno(), fcntl.LOCK_UN)
-        except ImportError:  # pragma: no cover
-            pass
-        self._fh.close()
+    return config_key({"version": 1, **_motion_payload(cfg, fit)})

@@ -31,7 +31,8 @@ is in the metadata (``task_config.walks``, ``motion``), beside the checksum.
 The arrays ``C`` (M, N, 2), ``R`` (M, q) and ``ends`` (M, 2, 3) are saved as
 ``<run_dir>/<filename>.npz`` with a ``.json`` metadata file (format version, config, seed, code
 version, SHA-256 of the arrays, layout, rod parameters) and logged as artifacts. Read them
-back with :func:`rodexp.plugins.backends.sim.dataset.load_dataset` (re-exported here).
+back with :func:`rodexp.data.load_dataset` (re-exported here). :func:`generated_dataset`
+makes such a dataset in-process and caches it (``train_features`` without a dataset).
 """
 
 from __future__ import annotations
@@ -45,6 +46,15 @@ from typing import Any
 
 import numpy as np
 
+from rodexp.data import (
+    cache_lock,
+    config_key,
+    load_dataset,
+    plain_cfg,
+    publish,
+    save_dataset,
+    staging_dir,
+)
 from rodexp.interfaces import (
     InfeasibleCommandError,
     KnownRodLength,
@@ -54,9 +64,9 @@ from rodexp.interfaces import (
     angular_mask,
 )
 from rodexp.loop import random_target_motion
-from rodexp.plugins.backends.sim.dataset import load_dataset, save_dataset
 
-__all__ = ["GenerateTask", "load_dataset", "generate_shapes", "generate_shapes_batched"]
+__all__ = ["GenerateTask", "load_dataset", "generate_shapes", "generate_shapes_batched",
+           "GenerateSettings", "generated_dataset"]
 
 
 @dataclass
@@ -410,3 +420,69 @@ def generate_shapes_batched(
     if return_state:
         return C, R, E, stats, TH, MU
     return C, R, E, stats
+
+
+# -- datasets generated in-process, cached ----------------------------------------------------
+
+
+@dataclass
+class GenerateSettings:
+    """A dataset made in-process like the ``generate`` task: ``n_samples`` shapes, ``mode``
+    targets | walk, increments ``step_m`` / ``step_rad``, ``seed`` (the single walk,
+    :func:`generate_shapes`)."""
+
+    n_samples: int = 10000
+    mode: str = "targets"
+    step_m: float = 0.01
+    step_rad: float = 0.05
+    seed: int = 0
+
+
+def dataset_key(backend_cfg: Any, gen: GenerateSettings) -> str:
+    """Hash of the backend config and the generation settings (the dataset cache key)."""
+    return config_key({"version": 1, "backend": plain_cfg(backend_cfg),
+                       **dataclasses.asdict(gen)})
+
+
+def generated_dataset(ctx: Any, gen: GenerateSettings) -> tuple[Path, str, bool]:
+    """The ``.npz`` of the dataset ``gen`` on this run's backend, from the cache
+    ``<cache_dir>/datasets/<key>/dataset.npz`` or generated now (with
+    :func:`generate_shapes`) and cached (used by ``train_features`` when no dataset is named).
+
+    Parallel jobs asking for the same key wait on a file lock
+    (:func:`rodexp.data.cache_lock`) while one generates; the files are written into a
+    temporary folder renamed into place. Returns ``(npz path, key, generated now)``; load it
+    with ``load_dataset`` (which verifies the checksum)."""
+    key = dataset_key(ctx.cfg.backend, gen)
+    root = Path(ctx.cache_dir) / "datasets"
+    dest = root / key
+    npz = dest / "dataset.npz"
+    if npz.exists():
+        return npz, key, False
+    root.mkdir(parents=True, exist_ok=True)
+    with cache_lock(root / f".{key}.lock"):
+        if npz.exists():  # made by a parallel job while we waited
+            return npz, key, False
+        backend = ctx.create("backend")
+        t0 = time.perf_counter()
+        try:
+            C, R, E, stats = generate_shapes(
+                backend, gen.n_samples, np.random.default_rng(gen.seed), gen.mode, gen.step_m,
+                gen.step_rad, progress=False,
+            )
+        finally:
+            backend.close()
+        meta = {
+            "task": "train_features (in-process generate)",
+            "task_config": dataclasses.asdict(gen),
+            "seed": gen.seed,
+            "backend": plain_cfg(ctx.cfg.backend),
+            "cache_key": key,
+            "generate_s": time.perf_counter() - t0,
+            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            **stats,
+        }
+        tmp = staging_dir(dest)
+        save_dataset(tmp / "dataset", C, R, E, meta)
+        publish(tmp, dest)
+    return npz, key, True

@@ -237,9 +237,9 @@ class TrainFeaturesTask(Plugin):
 
     def _dataset(self, ctx: Any, uri: str) -> tuple[np.ndarray, dict, dict]:
         """``(C (M, N, 2), info, the dataset's own metadata)``."""
-        from rodexp.plugins.backends.sim.dataset import load_dataset
+        from rodexp.data import load_dataset
         from rodexp.plugins.tasks import artifacts
-        from rodexp.plugins.tasks.common import GenerateSettings, generated_dataset
+        from rodexp.plugins.tasks.generate import GenerateSettings, generated_dataset
 
         tc: TrainFeaturesConfig = self.cfg
         if tc.dataset:

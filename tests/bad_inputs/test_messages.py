@@ -10,7 +10,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 
 from rodexp import tracking
-from rodexp.plugins.backends.sim.dataset import DatasetError, load_dataset, save_dataset
+from rodexp.data import DatasetError, load_dataset, save_dataset
 from rodexp.plugins.features.pca import PCAFeatures
 from rodexp.plugins.features.serialization import FeaturesFileError, load_features
 from rodexp.plugins.tasks import artifacts

@@ -12,7 +12,7 @@ import pytest
 from mlflow.tracking import MlflowClient
 
 from rodexp import cli, registry, tracking
-from rodexp.plugins.backends.sim.dataset import DatasetError, save_dataset
+from rodexp.data import DatasetError, save_dataset
 from rodexp.plugins.features.dae import DAEFeatures
 from rodexp.plugins.features.pca import PCAFeatures
 from rodexp.plugins.features.serialization import (
@@ -166,8 +166,8 @@ def test_cache_entry_without_manifest_or_with_extra_file_is_not_used(job, output
 @pytest.fixture
 def pca4_model(outputs):
     """A PCA p = 4 fitted on the default backend's centerlines (N = 100)."""
+    from rodexp.data import random_motion_centerlines
     from rodexp.plugins.backends.sim import SimBackend
-    from rodexp.plugins.tasks.common import random_motion_centerlines
 
     backend = SimBackend()
     C, _ = random_motion_centerlines(backend, 120, np.random.default_rng(0), 0.01, 0.1)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from rodexp import loop, registry
-from rodexp.plugins.tasks.common import random_motion_centerlines
+from rodexp.data import random_motion_centerlines
 
 
 @pytest.fixture(scope="module")

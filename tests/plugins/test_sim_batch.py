@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from rodexp import registry
+from rodexp.data import load_dataset
 from rodexp.interfaces import InfeasibleCommandError
 from rodexp.plugins.backends.sim import SimBackend
-from rodexp.plugins.backends.sim.dataset import load_dataset
 from rodexp.plugins.backends.sim.rod import RodSolution
 from rodexp.plugins.tasks.generate import generate_shapes, generate_shapes_batched
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from rodexp import registry
-from rodexp.plugins.backends.sim.dataset import (
+from rodexp.data import (
     FORMAT_VERSION,
     DatasetError,
     load_dataset,

@@ -16,7 +16,7 @@ from hydra.core.global_hydra import GlobalHydra
 from mlflow.tracking import MlflowClient
 
 from rodexp import cli, registry, tracking
-from rodexp.plugins.backends.sim.dataset import load_dataset, save_dataset
+from rodexp.data import load_dataset, save_dataset
 from rodexp.plugins.tasks import artifacts
 from rodexp.plugins.tasks.common import FitSettings, fitted_features
 from rodexp.plugins.tasks.generate import generate_shapes

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from rodexp import loop, registry
-from rodexp.plugins.backends.sim.dataset import load_dataset
+from rodexp.data import load_dataset
 from rodexp.plugins.backends.ur5 import UR5Backend
 from rodexp.plugins.backends.ur5.procedures import collect_dataset, record_target, replay
 

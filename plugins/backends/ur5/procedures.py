@@ -124,7 +124,7 @@ def collect_dataset(backend: Any, n: int, rng: np.random.Generator, extractor: A
         np.savetxt(out / "poses.csv", result["R"], delimiter=",",
                    header=",".join(backend.dof_names), comments="")
         if extractor is not None and len(C):
-            from rodexp.plugins.backends.sim.dataset import save_dataset
+            from rodexp.data import save_dataset
 
             meta = {"source": "ur5.collect_dataset", "centerline_units": "px",
                     "dof_names": list(backend.dof_names), "n_failed": n_failed,
