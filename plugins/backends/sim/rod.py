@@ -79,6 +79,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.linalg import lapack
@@ -97,6 +98,59 @@ _dgtsv = lapack.dgtsv
 _dgttrf = lapack.dgttrf
 _dgttrs = lapack.dgttrs
 _dpttrf = lapack.dpttrf
+
+# -- the solvers' constants -------------------------------------------------------------------
+# Angles in rad, the end-constraint residual c in m, energies in J; "shift" is the inertia
+# correction delta of H + delta K (K the bending Hessian), relative to K.
+
+# Newton (warm start), scalar and batched
+# near convergence below this step: each step is polished by iterative refinement, and the
+# batch tests for quadratic convergence
+NEWTON_NEAR_RAD = 1e-5
+NEWTON_MAX_STEP_RAD = 1.0  # a longer step means the warm start is lost: go downhill instead
+
+# Downhill SQP (_descend): inertia correction
+SHIFT_MAX_TRIES = 40  # shifts tried per iteration before the solve is declared failed
+SHIFT_FIRST = 1e-4  # the first shift when the previous iteration needed none
+SHIFT_MEMORY = 0.33  # else start from this fraction of the previous iteration's shift
+SHIFT_GROWTH = 8.0  # the shift grows by this factor until the KKT inertia is (n, 2)
+# convergence: on the constraint (|c| below this, m) and a short step or a small KKT residual
+ON_CONSTRAINT_M = 1e-10
+# exact penalty merit E + nu |c|: nu >= NU_FACTOR |mu| + NU_MARGIN keeps the SQP step a
+# descent direction of the merit (nu must exceed the multipliers' norm)
+NU_FACTOR = 2.0
+NU_MARGIN = 1e-3
+# negative curvature: the inverse iteration starts from the step d plus this much of the
+# smooth perturbation (so that it is never orthogonal to the wanted mode)
+NEG_CURV_START_PERT = 1e-3
+# the curvilinear step theta + alpha^2 d + alpha v uses v scaled to max |v| = V_SCALE; its
+# curvature kappa = v^T H v scales with the square, KAPPA_SCALE = V_SCALE ** 2
+V_SCALE = 0.3
+KAPPA_SCALE = 0.09
+# saddles and failed line searches: up to MAX_ESCAPES escapes, each a perturbation of this size
+MAX_ESCAPES = 10
+ESCAPE_PERT_RAD = 1e-3
+# line search: a plain step changes no angle by more than MAX_ANGLE_STEP_RAD (alpha capped);
+# Armijo's sufficient decrease ARMIJO_C; alpha halves down to ALPHA_MIN
+MAX_ANGLE_STEP_RAD = 0.5
+ARMIJO_C = 1e-4
+BACKTRACK = 0.5
+ALPHA_MIN = 1e-8
+# a predicted decrease below ROUNDOFF_REL x (1 + |merit|) is below round-off: the merit
+# cannot judge the step (a plain Newton step near a minimum, or a nearly neutral mode)
+ROUNDOFF_REL = 1e-11
+# a rejected full step shorter than this is taken anyway (Maratos effect near a minimum)
+MARATOS_STEP_RAD = 1e-4
+
+
+def is_strict_minimum(neg: Any, pos: Any) -> Any:
+    """The second-order test of an equilibrium, from the inertia of its KKT matrix
+    ``[[H, A^T], [A, 0]]``: a strict local minimum on the end constraint iff the inertia is
+    (n, 2), i.e. the negative pivots of H (``neg``) and the positive eigenvalues of the
+    2 x 2 Schur complement A H^-1 A^T (``pos``) add up to 2, neither being -1 (numerically
+    ambiguous: H or the Schur complement nearly singular, e.g. at a fold). ``neg`` and
+    ``pos`` are ints (a bool is returned) or arrays of them (a bool array, the batch)."""
+    return (neg >= 0) & (pos >= 0) & (neg + pos == 2)
 
 
 def stiffness_profile(kind: str, n_points: int, end_ratio: float = 1.0) -> np.ndarray:
@@ -368,8 +422,7 @@ class RodModel:
         if info != 0:
             return False
         S = np.array([[ax @ X[:, 0], ax @ X[:, 1]], [ay @ X[:, 0], ay @ X[:, 1]]])
-        pos = self._pos_eigs_2x2(S)
-        return pos >= 0 and neg + pos == 2
+        return bool(is_strict_minimum(neg, self._pos_eigs_2x2(S)))
 
     def reduced_hessian_eigs(self, theta, mu) -> np.ndarray:
         """Eigenvalues of the reduced Hessian Z^T H Z (dense; for tests and diagnostics)."""
@@ -403,15 +456,13 @@ class RodModel:
                 return None
             d, mu, hd, S = step
             dmax = float(np.abs(d).max())
-            if not near and dmax < 1e-5:
+            if not near and dmax < NEWTON_NEAR_RAD:
                 near = True  # from now on polish each step (accuracy near convergence)
-            if not np.isfinite(dmax) or dmax > 1.0:
+            if not np.isfinite(dmax) or dmax > NEWTON_MAX_STEP_RAD:
                 return None
             theta += d
             if dmax < self.tol:
-                neg = self._neg_pivots(hd)
-                pos = self._pos_eigs_2x2(S)
-                stable = neg >= 0 and pos >= 0 and neg + pos == 2
+                stable = bool(is_strict_minimum(self._neg_pivots(hd), self._pos_eigs_2x2(S)))
                 return theta, mu, it, stable
         return None
 
@@ -435,7 +486,16 @@ class RodModel:
         return self.energy(theta, a0, a1) + nu * np.hypot(cx, cy)
 
     def _descend(self, theta, a0, a1, dx, dy, mu=None):
-        """Downhill SQP with inertia correction; returns (theta, mu, iterations)."""
+        """Downhill SQP with inertia correction; returns (theta, mu, iterations).
+
+        Each iteration: least-squares multipliers, the KKT step with the smallest shift
+        delta (:meth:`_shift_step`) that gives the KKT matrix the inertia of a minimum; done
+        when unshifted, on the constraint and short (or KKT-stationary). Otherwise a line
+        search on the exact penalty merit: along d (Armijo, step capped), or with a shift,
+        along the curvilinear path theta + alpha^2 d + alpha v with v a direction of negative
+        curvature (a saddle or fold: both senses tried). A line search that fails takes the
+        full step where that is safe (:meth:`_fallback_step`) or escapes by a small
+        perturbation. The constants are the module's (``SHIFT_*``, ``NU_*``, ...)."""
         theta = np.array(theta, dtype=float)
         nu = 1.0
         escapes = 0
@@ -446,102 +506,115 @@ class RodModel:
             # least-squares multipliers at this iterate: the Hessian of the Lagrangian (and
             # so the curvature test) must not use a stale estimate
             mu = self._ls_multipliers(g, c, s)
-            delta = 0.0
-            step = None
-            for _ in range(40):
-                step = self._kkt_step(theta, mu, g, cx, cy, c, s, delta)
-                if step is not None:
-                    d, mu_new, hd, S = step
-                    neg = self._neg_pivots(hd, self.ko * (1.0 + delta) if delta else None)
-                    pos = self._pos_eigs_2x2(S)
-                    if neg >= 0 and pos >= 0 and neg + pos == 2:
-                        break
-                delta = max(1e-4, 0.33 * delta_prev) if delta == 0.0 else 8.0 * delta
-                step = None
-            if step is None:
-                raise SolverError("rod equilibrium: inertia correction failed")
+            (d, mu_new, hd, S), delta = self._shift_step(theta, mu, g, cx, cy, c, s, delta_prev)
             delta_prev = delta
-            d, mu_new, hd, S = step
             dmax = float(np.max(np.abs(d)))
             cnorm = float(np.hypot(cx, cy))
-            if delta == 0.0 and cnorm < 1e-10 and (
+            if delta == 0.0 and cnorm < ON_CONSTRAINT_M and (
                 dmax < self.stall_tol or self._kkt_res(g, s, c, mu_new) < self.res_tol
             ):
                 return theta + d, mu_new, it
-            nu = max(nu, 2.0 * float(np.hypot(*mu_new)) + 1e-3)
+            nu = max(nu, NU_FACTOR * float(np.hypot(*mu_new)) + NU_MARGIN)
             phi0 = self.energy(theta, a0, a1) + nu * cnorm
             slope = min(float(g @ d) - nu * cnorm, 0.0)
+            flat = -slope <= ROUNDOFF_REL * (1.0 + abs(phi0))  # decrease below round-off
             v, kappa = None, 0.0
             if delta > 0.0:
                 # the unshifted KKT matrix has the wrong inertia: there is a direction of
                 # negative curvature on the constraints' tangent space; follow it downhill
                 hd0 = self._hess_diag(c, s, mu)
-                v, kappa = self._neg_curvature(hd0, c, s, d + 1e-3 * self._pert())
+                v, kappa = self._neg_curvature(hd0, c, s, d + NEG_CURV_START_PERT * self._pert())
                 if kappa < 0.0:
                     if g @ v > 0:
                         v = -v
-                    v *= 0.3
-                    kappa *= 0.09
+                    v *= V_SCALE
+                    kappa *= KAPPA_SCALE
                 else:
                     v = None
-                    if dmax < self.stall_tol and cnorm < 1e-10:
+                    if dmax < self.stall_tol and cnorm < ON_CONSTRAINT_M:
                         escapes += 1
-                        if escapes > 10:
+                        if escapes > MAX_ESCAPES:
                             raise SolverError("rod equilibrium: stuck on a saddle")
-                        theta = theta + 1e-3 * (-1.0) ** escapes * self._pert()
+                        theta = theta + ESCAPE_PERT_RAD * (-1.0) ** escapes * self._pert()
                         continue
             if v is None:
                 # cap the step: angles should not jump by more than ~0.5 rad in one go
-                alpha = min(1.0, 0.5 / dmax) if dmax > 0 else 1.0
+                alpha = min(1.0, MAX_ANGLE_STEP_RAD / dmax) if dmax > 0 else 1.0
             else:
                 alpha = 1.0
-            accepted = False
-            if v is None and delta == 0.0 and -slope <= 1e-11 * (1.0 + abs(phi0)):
-                # predicted decrease below round-off: a plain Newton step near a minimum
-                alpha = 0.0
-            while alpha > 1e-8:
-                if v is None:
-                    trial = self._project(theta + alpha * d, dx, dy)
-                    bound = phi0 + 1e-4 * alpha * slope
-                    if self._merit(trial, a0, a1, dx, dy, nu) <= bound:
-                        accepted = True
-                        break
-                else:
-                    # near a fold the energy is cubic along v: try both senses
-                    bound = phi0 + 1e-4 * alpha * alpha * (slope + 0.5 * kappa)
-                    for sense in (1.0, -1.0):
-                        trial = self._project(
-                            theta + alpha * alpha * d + sense * alpha * v, dx, dy
-                        )
-                        if self._merit(trial, a0, a1, dx, dy, nu) <= bound:
-                            accepted = True
-                            break
-                    if accepted:
-                        break
-                alpha *= 0.5
-            if not accepted:
-                if delta == 0.0 and dmax < 1e-4:
-                    trial = theta + d  # Maratos effect near a minimum: take the full step
-                    alpha = 1.0
-                elif delta == 0.0 and -slope <= 1e-11 * (1.0 + abs(phi0)) and (
-                    self._flat_step_ok(theta, d, mu_new, a0, a1, dx, dy, g, c, s)
-                ):
-                    # a nearly neutral mode (close to a bifurcation): the Newton step is long
-                    # but changes the energy by less than round-off, so the merit cannot
-                    # judge it; it is taken because it reduces the KKT residual
-                    trial = self._project(theta + d, dx, dy)
-                elif v is not None and escapes < 10:
+            if v is None and delta == 0.0 and flat:
+                alpha = 0.0  # a plain Newton step near a minimum: no line search
+            trial = self._line_search(theta, d, v, alpha, phi0, slope, kappa, nu,
+                                      a0, a1, dx, dy)
+            if trial is None:
+                trial = self._fallback_step(theta, d, delta, dmax, flat, mu_new,
+                                            a0, a1, dx, dy, g, c, s)
+            if trial is None:
+                if v is not None and escapes < MAX_ESCAPES:
                     escapes += 1
                     theta = self._project(
-                        theta + 1e-3 * (-1.0) ** escapes * self._pert(), dx, dy
+                        theta + ESCAPE_PERT_RAD * (-1.0) ** escapes * self._pert(), dx, dy
                     )
                     continue
-                else:
-                    raise SolverError("rod equilibrium: line search failed")
+                raise SolverError("rod equilibrium: line search failed")
             theta = trial
         raise SolverError(
             f"rod equilibrium did not converge in {self.max_descent_iter} descent iterations"
         )
+
+    def _shift_step(self, theta, mu, g, cx, cy, c, s, delta_prev):
+        """The KKT step of ``H + delta K`` with the smallest tried shift delta >= 0 whose KKT
+        matrix has the inertia of a minimum (:func:`is_strict_minimum`): 0 first, then
+        ``SHIFT_FIRST`` or ``SHIFT_MEMORY`` x the previous iteration's shift, growing by
+        ``SHIFT_GROWTH``, at most ``SHIFT_MAX_TRIES`` tries. Returns ((d, mu_new, hd, S),
+        delta); raises SolverError when no shift works."""
+        delta = 0.0
+        for _ in range(SHIFT_MAX_TRIES):
+            step = self._kkt_step(theta, mu, g, cx, cy, c, s, delta)
+            if step is not None:
+                _, _, hd, S = step
+                neg = self._neg_pivots(hd, self.ko * (1.0 + delta) if delta else None)
+                if is_strict_minimum(neg, self._pos_eigs_2x2(S)):
+                    return step, delta
+            delta = max(SHIFT_FIRST, SHIFT_MEMORY * delta_prev) if delta == 0.0 else (
+                SHIFT_GROWTH * delta)
+        raise SolverError("rod equilibrium: inertia correction failed")
+
+    def _line_search(self, theta, d, v, alpha, phi0, slope, kappa, nu, a0, a1, dx, dy):
+        """Backtracking from ``alpha`` (halved by ``BACKTRACK`` down to ``ALPHA_MIN``) on the
+        merit E + nu |c| with Armijo's test (``ARMIJO_C``): along ``d`` (``v`` None), or
+        along theta + alpha^2 d +/- alpha v (near a fold the energy is cubic along v: both
+        senses are tried). Each trial is projected back onto the end constraint. Returns the
+        accepted angles, or None."""
+        while alpha > ALPHA_MIN:
+            if v is None:
+                trial = self._project(theta + alpha * d, dx, dy)
+                bound = phi0 + ARMIJO_C * alpha * slope
+                if self._merit(trial, a0, a1, dx, dy, nu) <= bound:
+                    return trial
+            else:
+                bound = phi0 + ARMIJO_C * alpha * alpha * (slope + 0.5 * kappa)
+                for sense in (1.0, -1.0):
+                    trial = self._project(theta + alpha * alpha * d + sense * alpha * v, dx, dy)
+                    if self._merit(trial, a0, a1, dx, dy, nu) <= bound:
+                        return trial
+            alpha *= BACKTRACK
+        return None
+
+    def _fallback_step(self, theta, d, delta, dmax, flat, mu_new, a0, a1, dx, dy, g, c, s):
+        """The step taken when the line search accepts none, or None: with no shift, the
+        full step when it is shorter than ``MARATOS_STEP_RAD`` (the Maratos effect near a
+        minimum: the merit rises by round-off), or when its decrease is below round-off and
+        it lowers the KKT residual (a nearly neutral mode close to a bifurcation: the Newton
+        step is long but changes the energy by less than round-off, so the merit cannot
+        judge it; :meth:`_flat_step_ok`)."""
+        if delta != 0.0:
+            return None
+        if dmax < MARATOS_STEP_RAD:
+            return theta + d
+        if flat and self._flat_step_ok(theta, d, mu_new, a0, a1, dx, dy, g, c, s):
+            return self._project(theta + d, dx, dy)
+        return None
 
     def _flat_step_ok(self, theta, d, mu_new, a0, a1, dx, dy, g, c, s) -> bool:
         """True when the (projected) full Newton step ``d`` lowers the KKT residual (the
@@ -881,8 +954,8 @@ class RodModel:
             with np.errstate(invalid="ignore"):
                 dmax = np.abs(d).max(axis=1)
             dmax[~good | ~np.isfinite(dmax)] = np.inf
-            near[active] |= dmax < 1e-5
-            fail = ~(dmax <= 1.0)
+            near[active] |= dmax < NEWTON_NEAR_RAD
+            fail = ~(dmax <= NEWTON_MAX_STEP_RAD)
             upd = ~fail
             theta[active[upd]] += d[upd]
             mu[active[upd], 0] = m0[upd]
@@ -893,7 +966,7 @@ class RodModel:
             # move theta by less than the tolerance), which saves one iteration in four
             with np.errstate(all="ignore"):
                 pred = dmax**3 / dprev[active] ** 2
-            quad = (dmax < 1e-5) & (dmax < 0.1 * dprev[active]) & (pred < 0.1 * self.tol)
+            quad = (dmax < NEWTON_NEAR_RAD) & (dmax < 0.1 * dprev[active]) & (pred < 0.1 * self.tol)
             conv = upd & ((dmax < self.tol) | quad)
             dprev[active] = dmax
             if conv.any():
@@ -908,7 +981,7 @@ class RodModel:
             idx, hd, U, S = (np.concatenate(x) for x in zip(*done, strict=True))
             neg = self._neg_pivots_batch(hd, U)
             pos = _pos_eigs_2x2_batch(S[:, 0], S[:, 1], S[:, 2], S[:, 3])
-            ok[idx] = (neg >= 0) & (pos >= 0) & (neg + pos == 2)
+            ok[idx] = is_strict_minimum(neg, pos)
         return theta, mu, iters, ok
 
     def _block_solve(self, hd: np.ndarray, rhs: np.ndarray):
