@@ -34,6 +34,7 @@ from rodexp.interfaces import (
     angular_mask,
 )
 from rodexp.jacobian_init import axis_moves, jacobian_from_moves
+from rodexp.limits import saturate_to
 from rodexp.qp import project
 
 
@@ -162,50 +163,6 @@ def saturate(
     else:
         limits = np.where(np.asarray(is_angular, dtype=bool), max_angular, max_linear)
     return saturate_to(u, limits, mode)
-
-
-def saturate_to(
-    u: np.ndarray, limits: Any, mode: str = "scale", slack: float = 0.0
-) -> tuple[np.ndarray, bool]:
-    """Limit a command to ``|u_i| <= limits_i``, u and limits (q,) (m or rad per step).
-
-    ``scale`` divides the whole command by its worst ratio ``max_i |u_i| / limits_i`` (the
-    direction kept), ``clip`` clips each DOF on its own; a command whose worst ratio is at
-    most ``1 + slack`` passes unchanged. The one implementation of saturation: the loop
-    (:func:`saturate`) and the UR5's safety layer (its speed limit) both use it.
-    Returns (u_saturated, was_saturated); a non-finite command raises ValueError.
-    """
-    import math
-
-    u = np.asarray(u, dtype=float)
-    bound = 1.0 + slack
-    if u.ndim == 1 and u.size <= 8:
-        # a few DOFs: plain Python floats cost a fraction of the NumPy calls below
-        lims = limits.tolist() if isinstance(limits, np.ndarray) else list(limits)
-        ul = u.tolist()
-        if len(lims) == len(ul) and all(type(x) in (float, int) and x > 0 for x in lims):
-            if not all(map(math.isfinite, ul)):
-                raise ValueError(f"controller produced a non-finite command {u!r}")
-            worst = max(map(lambda x, lim: abs(x) / lim, ul, lims), default=0.0)
-            if worst <= bound:
-                return u, False
-            if mode == "scale":
-                return u / worst, True
-            if mode == "clip":
-                return np.array(list(map(lambda x, lim: min(max(x, -lim), lim), ul, lims))), True
-            raise ValueError(f"saturation mode {mode!r} not in ('scale', 'clip')")
-    if not np.all(np.isfinite(u)):
-        raise ValueError(f"controller produced a non-finite command {u!r}")
-    limits = np.asarray(limits, dtype=float)
-    ratio = np.abs(u) / limits
-    worst = float(ratio.max()) if ratio.size else 0.0
-    if worst <= bound:
-        return u, False
-    if mode == "scale":
-        return u / worst, True
-    if mode == "clip":
-        return np.clip(u, -limits, limits), True
-    raise ValueError(f"saturation mode {mode!r} not in ('scale', 'clip')")
 
 
 def centerline_of(

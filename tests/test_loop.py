@@ -5,7 +5,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from rodexp import loop, metrics, registry
+from rodexp import limits, loop, metrics, registry
 from rodexp.interfaces import Observation, ObservationError
 
 
@@ -375,32 +375,44 @@ def test_a_type_error_inside_an_extractor_propagates():
 
 @pytest.mark.parametrize("q", [3, 12])  # the plain-float path and the NumPy path
 def test_saturate_to_per_dof_limits_with_slack(q):
-    limits = np.linspace(0.01, 0.1, q)
-    u = 2.0 * limits * np.where(np.arange(q) % 2, -1.0, 1.0)
-    u[0] = 3.0 * limits[0]
-    v, sat = loop.saturate_to(u, limits)
+    lim = np.linspace(0.01, 0.1, q)
+    u = 2.0 * lim * np.where(np.arange(q) % 2, -1.0, 1.0)
+    u[0] = 3.0 * lim[0]
+    v, sat = limits.saturate_to(u, lim)
     assert sat
     np.testing.assert_allclose(v, u / 3.0, rtol=1e-15)
-    v, sat = loop.saturate_to(u, limits, "clip")
-    np.testing.assert_allclose(np.abs(v), limits, rtol=1e-15)
-    at = limits * (1 + 1e-13)  # over the limit by a hair: passes only with the slack
-    assert loop.saturate_to(at, limits)[1]
-    v, sat = loop.saturate_to(at, limits, slack=1e-12)
+    v, sat = limits.saturate_to(u, lim, "clip")
+    np.testing.assert_allclose(np.abs(v), lim, rtol=1e-15)
+    at = lim * (1 + 1e-13)  # over the limit by a hair: passes only with the slack
+    assert limits.saturate_to(at, lim)[1]
+    v, sat = limits.saturate_to(at, lim, slack=1e-12)
     assert not sat and np.array_equal(v, at)
     with pytest.raises(ValueError, match="saturation mode 'fast' not in"):
-        loop.saturate_to(u, limits, "fast")
+        limits.saturate_to(u, lim, "fast")
     with pytest.raises(ValueError, match="non-finite"):
-        loop.saturate_to(np.full(q, np.inf), limits)
+        limits.saturate_to(np.full(q, np.inf), lim)
 
 
 def test_saturate_is_saturate_to_bit_for_bit():
     rng = np.random.default_rng(5)
     is_ang = np.array([0, 0, 1, 0, 0, 1], bool)
-    limits = np.where(is_ang, 0.1, 0.01)
+    lim = np.where(is_ang, 0.1, 0.01)
     for _ in range(200):
         u = rng.normal(scale=0.02, size=6) * np.where(is_ang, 10.0, 1.0)
         for mode in ("scale", "clip"):
             a, sa = loop.saturate(u, is_ang, 0.01, 0.1, mode)
-            b, sb = loop.saturate_to(u, limits, mode)
+            b, sb = limits.saturate_to(u, lim, mode)
             c, sc = loop.saturate(u, is_ang, np.float64(0.01), np.float64(0.1), mode)
             assert sa == sb == sc and np.array_equal(a, b) and np.array_equal(a, c)
+
+
+def test_clamp_on_segment_finds_the_edge_of_a_convex_set():
+    inside = lambda r: float(np.hypot(*r)) <= 1.0  # noqa: E731 - the unit disk
+    low, high = np.array([-2.0, -2.0]), np.array([2.0, 0.5])
+    # feasible after the box clip: returned as clipped
+    np.testing.assert_array_equal(
+        limits.clamp_on_segment(np.zeros(2), np.array([0.3, 0.9]), low, high, inside),
+        [0.3, 0.5])
+    # outside the disk: the point of the segment on its edge, to 2^-50
+    r = limits.clamp_on_segment(np.zeros(2), np.array([3.0, 0.0]), low, high, inside)
+    assert inside(r) and abs(r[0] - 1.0) < 1e-14 and r[1] == 0.0

@@ -41,6 +41,7 @@ from rodexp.interfaces import (
     SolverError,
     StepConstraints,
 )
+from rodexp.limits import clamp_on_segment
 
 from .camera import Camera, CameraConfig
 from .rod import RodModel, RodSolution, stiffness_profile
@@ -295,17 +296,8 @@ class SimBackend(Plugin):
 
     def _clamp(self, r0: np.ndarray, r1: np.ndarray) -> np.ndarray:
         """Largest feasible point on the segment r0 -> clip(r1) (the feasible set is convex)."""
-        r1 = np.clip(r1, self.r_low, self.r_high)
-        if self._violation(r1) is None:
-            return r1
-        lo, hi = 0.0, 1.0
-        for _ in range(50):
-            mid = 0.5 * (lo + hi)
-            if self._violation(r0 + mid * (r1 - r0)) is None:
-                lo = mid
-            else:
-                hi = mid
-        return r0 + lo * (r1 - r0)
+        return clamp_on_segment(r0, r1, self.r_low, self.r_high,
+                                lambda r: self._violation(r) is None)
 
     def _check_u(self, u, name: str = "u") -> np.ndarray:
         u = np.asarray(u, dtype=float)

@@ -36,7 +36,7 @@ from rodexp.interfaces import (
     RodexpError,
     StepConstraints,
 )
-from rodexp.loop import saturate_to
+from rodexp.limits import clamp_on_segment, saturate_to
 
 __all__ = [
     "SafetyError",
@@ -175,17 +175,8 @@ class SafetyLayer:
     def _clamp(self, r0: np.ndarray, r1: np.ndarray) -> np.ndarray:
         """Largest feasible point on the segment r0 -> clip(r1) (the feasible set of the box
         and the max-distance rule is convex)."""
-        r1 = np.clip(r1, self.limits.low, self.limits.high)
-        if self.violation(r1) is None:
-            return r1
-        lo, hi = 0.0, 1.0
-        for _ in range(50):
-            mid = 0.5 * (lo + hi)
-            if self.violation(r0 + mid * (r1 - r0)) is None:
-                lo = mid
-            else:
-                hi = mid
-        return r0 + lo * (r1 - r0)
+        return clamp_on_segment(r0, r1, self.limits.low, self.limits.high,
+                                lambda r: self.violation(r) is None)
 
     def step_constraints(self, r: np.ndarray, max_step: np.ndarray) -> StepConstraints:
         """The rules as limits of the next increment u from pose ``r`` (see
@@ -205,7 +196,7 @@ class SafetyLayer:
     # ------------------------------------------------------------------ commands
     def saturate(self, u: np.ndarray, mode: str | None = None) -> tuple[np.ndarray, bool]:
         """Limit the increment so that |u_i| / period <= max speed of DOF i (``scale`` or
-        ``clip``, default ``limits.saturation``; :func:`rodexp.loop.saturate_to`, with a
+        ``clip``, default ``limits.saturation``; :func:`rodexp.limits.saturate_to`, with a
         relative slack of 1e-12 so that a command exactly at the limit passes)."""
         lim = self.limits
         return saturate_to(u, lim.max_speed * lim.period_s, mode or lim.saturation,
