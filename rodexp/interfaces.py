@@ -327,6 +327,18 @@ class WatchdogBackend(Protocol):
     def report_lost(self, reason: str = ...) -> None: ...
 
 
+@runtime_checkable
+class SimulatorTruth(Protocol):
+    """A simulator that exposes its truth, for datasets, diagnosis and the finite-difference
+    oracle (never for a controller): ``ends_from_r(r (q,)) -> (2, 3)`` end poses
+    ((x0, y0, theta0), (x1, y1, theta1)) of the pose r, and ``equilibrium(ends (2, 3)) ->
+    (N, 2)`` the stable centerline (m) for those ends, without changing the state."""
+
+    def ends_from_r(self, r: np.ndarray) -> np.ndarray: ...
+
+    def equilibrium(self, ends: np.ndarray) -> np.ndarray: ...
+
+
 def angular_mask(backend: Any) -> np.ndarray:
     """(q,) bool: which DOFs of ``backend`` are angles (:class:`AngularDofs`; all False, i.e.
     linear, for a backend that does not say)."""

@@ -61,6 +61,7 @@ from rodexp.interfaces import (
     Plugin,
     RodexpError,
     SamplingBackend,
+    SimulatorTruth,
     angular_mask,
 )
 from rodexp.loop import random_target_motion
@@ -145,7 +146,7 @@ def generate_shapes(
     C = np.empty((n_samples, N, 2))
     R = np.empty((n_samples, q))
     E = np.empty((n_samples, 2, 3))
-    has_ends = hasattr(backend, "ends_from_r")
+    has_ends = isinstance(backend, SimulatorTruth)
     snaps = 0
     stuck = 0
     k = 0

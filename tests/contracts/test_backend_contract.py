@@ -13,6 +13,7 @@ from rodexp.interfaces import (
     Observation,
     RodexpError,
     SamplingBackend,
+    SimulatorTruth,
     StepConstraints,
     WatchdogBackend,
     angular_mask,
@@ -78,7 +79,7 @@ def test_close_is_idempotent(backend):
 # -- the optional abilities (rodexp.interfaces): a backend that declares one carries it out ----
 
 ABILITIES = (AngularDofs, KnownRodLength, SamplingBackend, MovingBackend, ConstrainedBackend,
-             WatchdogBackend)
+             WatchdogBackend, SimulatorTruth)
 
 
 def _declares(backend, ability):
@@ -151,6 +152,22 @@ def test_step_constraints_describe_the_current_pose(backend):
     assert cons.lower.shape == cons.upper.shape == (backend.q,)
     assert cons.zero_feasible and cons.violation(np.zeros(backend.q)) == 0.0
     assert np.all(cons.max_step <= max_step + 1e-15)
+
+
+def test_simulator_truth_agrees_with_the_observed_rod(backend):
+    _declares(backend, SimulatorTruth)
+    obs = backend.reset(seed=0)
+    u = np.where(angular_mask(backend), 0.02, 0.004)
+    obs = backend.apply(u)
+    ends = np.asarray(backend.ends_from_r(obs.r))
+    assert ends.shape == (2, 3)
+    if obs.centerline is not None:
+        c = np.asarray(obs.centerline)
+        # the centerline runs from gripper 0 to gripper 1
+        np.testing.assert_allclose(c[[0, -1]], ends[:, :2], atol=1e-6)
+        # the static equilibrium of these ends is the shape the rod settled in
+        np.testing.assert_allclose(backend.equilibrium(ends), c, atol=1e-3)
+        np.testing.assert_array_equal(backend.apply(np.zeros(backend.q)).r, obs.r)
 
 
 def test_report_lost_stops_motion_until_reset(backend):
