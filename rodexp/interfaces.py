@@ -1,6 +1,6 @@
 """One Protocol per plugin kind, the small records passed between them, and a base class.
 
-Symbols, used the same way across the code base (NOTES.md):
+Symbols, used the same way across the code base:
   c  centerline, (N, 2) points or its flattening (2N,)
   s  shape feature, (p,)
   r  grasped degrees of freedom (gripper poses), (q,)

@@ -1,6 +1,6 @@
 """The one closed servo loop; every task that servos calls :func:`servo`.
 
-Per control period k (NOTES.md, "The loop")::
+Per control period k::
 
     c_k = centerline(observation)           (N, 2)
     s_k = features.encode(c_k)              (p,)
