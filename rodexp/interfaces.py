@@ -339,6 +339,22 @@ class SimulatorTruth(Protocol):
     def equilibrium(self, ends: np.ndarray) -> np.ndarray: ...
 
 
+@runtime_checkable
+class RecordingBackend(Protocol):
+    """A backend that keeps what it saw: ``set_record_dir(path)`` records its frames, poses
+    and commands there (the UR5 cell, real or simulated)."""
+
+    def set_record_dir(self, path: Any) -> None: ...
+
+
+@runtime_checkable
+class PeriodLimitedBackend(Protocol):
+    """A backend whose own limits cap each control period: ``step_limit`` (q,) the largest
+    step per DOF that it lets through in one period (e.g. speed limit x period, m / rad)."""
+
+    step_limit: np.ndarray
+
+
 def angular_mask(backend: Any) -> np.ndarray:
     """(q,) bool: which DOFs of ``backend`` are angles (:class:`AngularDofs`; all False, i.e.
     linear, for a backend that does not say)."""

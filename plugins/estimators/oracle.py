@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from rodexp.interfaces import InfeasibleCommandError
+from rodexp.interfaces import InfeasibleCommandError, SimulatorTruth
 from rodexp.plugins.estimators.base import EstimatorBase
 from rodexp.plugins.estimators.updates import UpdateStatus
 
@@ -54,7 +54,7 @@ class Oracle(EstimatorBase):
         self.features_: Any = None
 
     def bind(self, backend: Any, features: Any) -> None:
-        if not (hasattr(backend, "equilibrium") and hasattr(backend, "ends_from_r")):
+        if not isinstance(backend, SimulatorTruth):
             raise TypeError(
                 f"estimator 'oracle' needs the simulator backend (equilibrium, ends_from_r); "
                 f"got {type(backend).__name__}"

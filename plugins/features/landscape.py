@@ -68,6 +68,8 @@ from typing import Any
 
 import numpy as np
 
+from rodexp.interfaces import SimulatorTruth, angular_mask
+
 #: a rise on a path smaller than this fraction of the starting feature error is numerical
 #: noise (float32 weights, the rod solver's tolerance), not a ridge
 RISE_TOL = 1e-3
@@ -131,7 +133,7 @@ class Paths:
 
 def step_limits(backend: Any, max_linear_step_m: float, max_angular_step_rad: float) -> np.ndarray:
     """(q,) per-DOF step limits of ``backend`` (angular DOFs in radians)."""
-    is_ang = np.asarray(getattr(backend, "dof_is_angular", np.zeros(backend.q, bool)), bool)
+    is_ang = angular_mask(backend)
     return np.where(is_ang, max_angular_step_rad, max_linear_step_m)
 
 
@@ -174,7 +176,7 @@ def straight_paths(backend: Any, r_star: np.ndarray, max_step: np.ndarray,
     The backend must observe centerlines (the simulator's direct path)."""
     r_star = np.atleast_2d(np.asarray(r_star, float))
     max_step = np.asarray(max_step, float)
-    jacobians = jacobians and hasattr(backend, "equilibrium") and hasattr(backend, "ends_from_r")
+    jacobians = jacobians and isinstance(backend, SimulatorTruth)
     r0s, paths, jacs = [], [], []
     for r_t in r_star:
         obs = backend.reset()

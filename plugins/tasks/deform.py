@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from rodexp import diagnosis, loop, metrics
-from rodexp.interfaces import Plugin
+from rodexp.interfaces import PeriodLimitedBackend, Plugin, RecordingBackend, angular_mask
 from rodexp.plugins.tasks import paper
 from rodexp.plugins.tasks.common import (
     FitSettings,
@@ -167,7 +167,7 @@ class DeformTask(Plugin):
         extractor = observation_extractor(ctx)
         ctx.set_tag("rodexp.observation", "image" if extractor is not None else "centerline")
         unit = "px" if extractor is not None else "m"  # centerline units: T3, final_rms_*
-        if hasattr(backend, "set_record_dir"):  # real or simulated cell: keep the frames
+        if isinstance(backend, RecordingBackend):  # real or simulated cell: keep the frames
             backend.set_record_dir(ctx.run_dir / "recording")
         results: list[loop.ServoResult] = []
         rows: list[dict[str, Any]] = []
@@ -175,10 +175,10 @@ class DeformTask(Plugin):
             obs0 = backend.reset(seed=ctx.seed)
             L = float(backend.rod_length_m)
             servo_cfg = tc.servo_config(L, camera=extractor is not None)
-            is_ang = np.asarray(getattr(backend, "dof_is_angular", np.zeros(backend.q, bool)))
+            is_ang = angular_mask(backend)
             max_step = np.where(is_ang, tc.servo.max_angular_step_rad,
                                 tc.servo.max_linear_step_m)
-            backend_step = getattr(backend, "step_limit", None)  # e.g. speed x period
+            backend_step = backend.step_limit if isinstance(backend, PeriodLimitedBackend) else None
             if backend_step is not None and np.any(np.asarray(backend_step) < max_step - 1e-12):
                 import sys
 

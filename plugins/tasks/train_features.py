@@ -57,7 +57,7 @@ from typing import Any
 
 import numpy as np
 
-from rodexp.interfaces import Plugin
+from rodexp.interfaces import MovingBackend, Plugin, SamplingBackend
 from rodexp.plugins.features.landscape import LandscapeConfig
 
 
@@ -440,7 +440,7 @@ def _landscape_unavailable(ctx: Any, dinfo: dict, dmeta: dict) -> str:
     cls = registry.get_class("backend", name)
     if getattr(cls, "observes_images", False) or b.get("observation", "centerline") == "image":
         return "the backend observes images (paths need the model's centerlines)"
-    if not (hasattr(cls, "move_to") and hasattr(cls, "sample_r")):
+    if not (issubclass(cls, MovingBackend) and issubclass(cls, SamplingBackend)):
         return f"backend {name!r} cannot move along paths (no move_to / sample_r)"
     if dinfo.get("source") != "generated":
         rod = dmeta.get("rod") or dmeta.get("backend") or {}

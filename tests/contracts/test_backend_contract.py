@@ -11,6 +11,8 @@ from rodexp.interfaces import (
     KnownRodLength,
     MovingBackend,
     Observation,
+    PeriodLimitedBackend,
+    RecordingBackend,
     RodexpError,
     SamplingBackend,
     SimulatorTruth,
@@ -79,7 +81,7 @@ def test_close_is_idempotent(backend):
 # -- the optional abilities (rodexp.interfaces): a backend that declares one carries it out ----
 
 ABILITIES = (AngularDofs, KnownRodLength, SamplingBackend, MovingBackend, ConstrainedBackend,
-             WatchdogBackend, SimulatorTruth)
+             WatchdogBackend, SimulatorTruth, RecordingBackend, PeriodLimitedBackend)
 
 
 def _declares(backend, ability):
@@ -179,6 +181,24 @@ def test_report_lost_stops_motion_until_reset(backend):
         backend.apply(u)
     obs0 = backend.reset(seed=0)
     np.testing.assert_allclose(np.asarray(backend.apply(u).r) - obs0.r, u, atol=1e-12)
+
+
+def test_set_record_dir_records_what_the_backend_saw(backend, tmp_path):
+    _declares(backend, RecordingBackend)
+    backend.set_record_dir(tmp_path / "rec")
+    backend.reset(seed=0)
+    backend.apply(np.where(angular_mask(backend), 0.01, 0.002))
+    backend.set_record_dir(None)
+    assert any((tmp_path / "rec").rglob("*")), "nothing recorded"
+
+
+def test_step_limit_lets_a_smaller_step_through(backend):
+    _declares(backend, PeriodLimitedBackend)
+    limit = np.asarray(backend.step_limit, float)
+    assert limit.shape == (backend.q,) and np.all(limit > 0)
+    obs0 = backend.reset(seed=0)
+    u = 0.5 * limit
+    np.testing.assert_allclose(np.asarray(backend.apply(u).r) - obs0.r, u, atol=1e-6)
 
 
 def test_an_object_without_an_ability_is_not_taken_for_one():

@@ -345,8 +345,6 @@ class UR5Backend(Plugin):
             self.recorder_ = None
         self._record_dir = str(path) if path else ""
         if self._record_dir:
-            import dataclasses
-
             self.recorder_ = Recorder(
                 self._record_dir, self.cfg.record_frames, fps=1.0 / self.cfg.control_period_s,
                 meta={"config": dataclasses.asdict(self.cfg), "dof_names": self.dof_names},
