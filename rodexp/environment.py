@@ -29,6 +29,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from rodexp.data import json_default
+
 #: the packages whose versions go into the ``rodexp.versions`` tag
 KEY_PACKAGES = ("rodexp", "numpy", "scipy", "torch", "scikit-learn", "opencv-python-headless",
                 "mlflow", "hydra-core", "omegaconf")
@@ -129,7 +131,7 @@ def record(folder: str | Path) -> tuple[Path, dict[str, str]]:
         "git_commit": commit,
         "executable": sys.executable,
     }
-    (folder / "environment.json").write_text(json.dumps(info, indent=2, default=str))
+    (folder / "environment.json").write_text(json.dumps(info, indent=2, default=json_default))
     tags = {"rodexp.versions": versions_tag(packages, blas)[:5000]}
     if commit:
         tags["rodexp.git_commit"] = commit

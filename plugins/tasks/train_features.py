@@ -57,6 +57,7 @@ from typing import Any
 
 import numpy as np
 
+from rodexp.data import json_default
 from rodexp.interfaces import MovingBackend, Plugin, SamplingBackend
 from rodexp.plugins.features.landscape import LandscapeConfig
 
@@ -229,7 +230,8 @@ class TrainFeaturesTask(Plugin):
             "training": budget or None,
             "run_id": ctx.run_id,
         }
-        (model_dir / artifacts.MODEL_META).write_text(json.dumps(meta, indent=2, default=str))
+        meta_text = json.dumps(meta, indent=2, default=json_default)
+        (model_dir / artifacts.MODEL_META).write_text(meta_text)
         ctx.log_artifact(model_dir, artifacts.MODEL_DIR)
         if tc.plots:
             self._plots(ctx, features, C_test, history, tc.n_plot)

@@ -23,21 +23,10 @@ from typing import Any
 
 import numpy as np
 
+from rodexp.data import to_jsonable
 from rodexp.interfaces import RodexpError
 
 __all__ = ["Recorder", "ReplayLog", "RecordingError", "TornRecordingWarning", "read_log"]
-
-
-def _plain(v: Any) -> Any:
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, (np.floating, np.integer, np.bool_)):
-        return v.item()
-    if isinstance(v, dict):
-        return {k: _plain(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
-    return v
 
 
 class Recorder:
@@ -62,7 +51,7 @@ class Recorder:
             (self.path / "frames").mkdir(exist_ok=True)
             self.n_frames = len(list((self.path / "frames").glob("*.png")))
         if meta is not None:
-            (self.path / "meta.json").write_text(json.dumps(_plain(meta), indent=2))
+            (self.path / "meta.json").write_text(json.dumps(to_jsonable(meta), indent=2))
 
     def _write_frame(self, image: np.ndarray | None) -> Any:
         if image is None or self.frames == "none":
@@ -86,7 +75,7 @@ class Recorder:
     def log(self, entry: dict[str, Any], image: np.ndarray | None = None) -> None:
         entry = dict(entry)
         entry["frame"] = self._write_frame(image)
-        self._log.write(json.dumps(_plain(entry)) + "\n")
+        self._log.write(json.dumps(to_jsonable(entry)) + "\n")
 
     def close(self) -> None:
         if self._video is not None:
