@@ -88,7 +88,7 @@ def _uri_for(run_dir: Path, uri: str | None) -> str:
         return uri
     recorded = _run_file(run_dir).get("tracking_uri")
     if recorded:
-        path = tracking._sqlite_path(recorded)  # noqa: SLF001
+        path = tracking.sqlite_path(recorded)
         if path is None or Path(path).is_file():
             return str(recorded)
     return tracking.tracking_uri()
@@ -99,7 +99,7 @@ def find_run(run_dir: Path, uri: str | None = None) -> Any:
     tag. RecoveryError if the store has none."""
     run_dir = Path(run_dir).resolve()
     uri = _uri_for(run_dir, uri)
-    client = tracking._client(uri)  # noqa: SLF001
+    client = tracking.open_client(uri)
     run_id = _run_file(run_dir).get("run_id")
     if run_id:
         try:
@@ -160,7 +160,7 @@ def recover_run(run_dir: str | Path, uri: str | None = None, status: str = "FAIL
     run_dir = Path(run_dir).resolve()
     uri = _uri_for(run_dir, uri)
     tracking.check_store(uri)
-    client = tracking._client(uri)  # noqa: SLF001
+    client = tracking.open_client(uri)
     run = find_run(run_dir, uri)
     run_id = run.info.run_id
     rows = read_jsonl(run_dir / "metrics.jsonl")
@@ -178,8 +178,8 @@ def recover_run(run_dir: str | Path, uri: str | None = None, status: str = "FAIL
             if step not in have[key]:
                 pending.append(Metric(key=key, value=float(value), timestamp=ts, step=step))
                 have[key].add(step)
-    for i in range(0, len(pending), tracking.MAX_BATCH_METRICS):
-        client.log_batch(run_id, metrics=pending[i : i + tracking.MAX_BATCH_METRICS])
+    if pending:  # MLflow's log_batch sends them in batches within its limits
+        client.log_batch(run_id, metrics=pending)
     # the records the run could not send (tracking.Tracker.terminate wrote them)
     journal = run_dir / tracking.PENDING_FILE
     recorded_status, n_records, missing = None, 0, []
@@ -190,8 +190,8 @@ def recover_run(run_dir: str | Path, uri: str | None = None, status: str = "FAIL
         if op == "params":
             have_params = client.get_run(run_id).data.params
             new = [Param(k, str(v)) for k, v in rec["params"].items() if k not in have_params]
-            for i in range(0, len(new), tracking.MAX_BATCH_PARAMS):
-                client.log_batch(run_id, params=new[i : i + tracking.MAX_BATCH_PARAMS])
+            if new:
+                client.log_batch(run_id, params=new)
         elif op == "tags":
             client.log_batch(run_id, tags=[RunTag(k, str(v)) for k, v in rec["tags"].items()])
         elif op == "artifact":
@@ -232,10 +232,10 @@ def recover_sweep(sweep_dir: str | Path, uri: str | None = None,
         raise RecoveryError(f"{sweep_dir / tracking.PARENT_FILE}: unreadable ({exc})") from None
     parent = parent_info.get("run_id")
     uri = uri or parent_info.get("tracking_uri") or tracking.tracking_uri()
-    if tracking._sqlite_path(uri) and not Path(tracking._sqlite_path(uri)).is_file():  # noqa: SLF001
+    if tracking.sqlite_path(uri) and not Path(tracking.sqlite_path(uri)).is_file():
         uri = tracking.tracking_uri()
     tracking.check_store(uri)
-    client = tracking._client(uri)  # noqa: SLF001
+    client = tracking.open_client(uri)
     jobs, statuses = [], []
     for sub in sorted((p for p in sweep_dir.iterdir() if p.is_dir()),
                       key=lambda p: (not p.name.isdigit(), int(p.name) if p.name.isdigit()
