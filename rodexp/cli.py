@@ -17,9 +17,9 @@ traceback is printed with ``HYDRA_FULL_ERROR=1``. Ctrl-C ends a run as KILLED wi
 
 In a multirun a job that raises is marked FAILED in MLflow and the other jobs go on; the
 command then exits with status 1. ``optimize_metric`` (a summary metric's name or an
-arithmetic expression of them; e.g. in an Optuna sweep, see docs/sweeps.md) makes each job
-return a float instead of the summary dict (a failed job or a non-finite value raises: a
-failed Optuna trial).
+arithmetic expression of them, :mod:`rodexp.objective`; e.g. in an Optuna sweep, see
+docs/sweeps.md) makes each job return a float instead of the summary dict (a failed job or a
+non-finite value raises: a failed Optuna trial).
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from typing import Any
 
 from rodexp import registry
 from rodexp.interfaces import RodexpError
+from rodexp.objective import objective
 
 GROUPS = registry.KINDS
 #: top-level keys besides the plugin groups (the rest of conf/config.yaml is added to these)
@@ -249,56 +250,6 @@ def run(cfg: Any) -> dict[str, float]:
     return summary
 
 
-def objective(cfg: Any, summary: dict[str, Any]) -> Any:
-    """What the Hydra task function returns: the summary dict, or with ``optimize_metric``
-    set a float: that summary metric, or an arithmetic expression of summary metrics such as
-    ``steps + 300 * (1 - success_rate)``. If the job failed, or the value is missing or not
-    finite, this raises (after the job's run is closed): Hydra records the job as failed and
-    an Optuna sweeper marks the trial failed and goes on (``max_failure_rate``)."""
-    import math
-
-    expr = cfg.get("optimize_metric") if hasattr(cfg, "get") else None
-    if not expr:
-        return summary
-    if summary.get("status") == "FAILED":
-        raise RuntimeError(f"job failed, no objective: {summary.get('error')}")
-    try:
-        value = float(_evaluate(str(expr), summary))
-    except (KeyError, TypeError, ValueError, ZeroDivisionError) as exc:
-        raise ValueError(f"optimize_metric {expr!r}: {exc} (summary keys: "
-                         f"{', '.join(sorted(summary))})") from None
-    if not math.isfinite(value):
-        raise ValueError(f"optimize_metric {expr!r} = {value} (not finite)")
-    return value
-
-
-def _evaluate(expr: str, values: dict[str, Any]) -> float:
-    """Evaluate +, -, *, /, ** and parentheses over numbers and names from ``values``."""
-    import ast
-    import operator
-
-    ops = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
-           ast.Div: operator.truediv, ast.Pow: operator.pow, ast.USub: operator.neg,
-           ast.UAdd: operator.pos}
-
-    def ev(node: ast.AST) -> float:
-        if isinstance(node, ast.Expression):
-            return ev(node.body)
-        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)):
-            return float(node.value)
-        if isinstance(node, ast.Name):
-            if node.id not in values:
-                raise KeyError(f"no metric {node.id!r} in the summary")
-            return float(values[node.id])
-        if isinstance(node, ast.BinOp) and type(node.op) in ops:
-            return ops[type(node.op)](ev(node.left), ev(node.right))
-        if isinstance(node, ast.UnaryOp) and type(node.op) in ops:
-            return ops[type(node.op)](ev(node.operand))
-        raise ValueError(f"unsupported expression element {ast.dump(node)[:60]}")
-
-    return ev(ast.parse(expr, mode="eval"))
-
-
 def _is_number(v: Any) -> bool:
     try:
         float(v)
@@ -371,7 +322,12 @@ def main(argv: list[str] | None = None) -> Any:
 
     from rodexp import tracking
 
-    sys.argv = [sys.argv[0], *argv]
+    # @hydra.main takes its overrides from sys.argv only (it has no argv parameter). From the
+    # command line ``argv`` is sys.argv[1:] already, so this changes nothing; called from
+    # Python (main([...]): tests, notebooks) it hands ``argv`` to Hydra, and sys.argv is
+    # restored afterwards.
+    saved_argv = sys.argv
+    sys.argv = [sys.argv[0] if sys.argv else "rodexp", *argv]
     tracking.LAST_SWEEP.clear()
     try:
         result = _app()
@@ -382,6 +338,9 @@ def main(argv: list[str] | None = None) -> Any:
         if from_command_line:
             _fast_exit(130)
         raise SystemExit(130) from None
+    finally:
+        if not from_command_line:
+            sys.argv = saved_argv
     if tracking.LAST_SWEEP.get("n_failed"):
         raise SystemExit(1)  # a multirun with failed jobs (all jobs ran; see the parent run)
     return result
