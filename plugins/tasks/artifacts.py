@@ -223,7 +223,11 @@ def download(run_id: str, artifact_path: str, cache_dir: str | Path,
 
     Atomic: the download goes to a temporary folder that is renamed into place, so a
     parallel job sees either nothing or the complete download."""
-    client, _ = _client(uri)
+    import mlflow.artifacts
+
+    from rodexp import tracking
+
+    uri = uri or tracking.tracking_uri()
     dest_root = Path(cache_dir) / "mlflow" / run_id
     dest = dest_root / artifact_path
     if dest.exists():
@@ -235,7 +239,8 @@ def download(run_id: str, artifact_path: str, cache_dir: str | Path,
         saved = {k: os.environ.get(k) for k in quiet}
         os.environ.update(quiet)
         try:
-            local = Path(client.download_artifacts(run_id, artifact_path, str(tmp)))
+            local = Path(mlflow.artifacts.download_artifacts(
+                run_id=run_id, artifact_path=artifact_path, dst_path=str(tmp), tracking_uri=uri))
         finally:
             for k, v in saved.items():
                 if v is None:

@@ -100,6 +100,7 @@ from rodexp.tracking.store import (
     TAG_SWEEP_ID,
     TAG_TASK,
     TrackingStoreError,
+    announce_if_new,
     bound_http_retries,
     check_store,
     experiment_name,
@@ -123,14 +124,13 @@ from rodexp.tracking.sweep import (
 from rodexp.tracking.uploader import MAX_BACKOFF_S, MAX_BATCH_METRICS, Uploader
 
 __all__ = [
-    "CHECK_TIMEOUT_S", "CONFIG_ERROR_FILE", "FINAL_FLUSH_S", "HTTP_DEFAULTS",
-    "INTERRUPT_FLUSH_S", "LAST_SWEEP", "MAX_BACKOFF_S", "MAX_BATCH_METRICS", "MAX_PARAM_KEY",
-    "MAX_PARAM_VALUE", "OPEN_PARENTS", "PARENT_FILE", "PENDING_FILE", "RUN_FILE", "TAG_JOB",
-    "TAG_KIND", "TAG_OVERRIDES", "TAG_SWEEP", "TAG_SWEEP_ID", "TAG_TASK", "RunContext",
-    "SweepCallback", "Tracker", "TrackingStoreError", "Uploader", "_close_parent_if_open",
-    "_where_main_thread_is", "bound_http_retries", "check_store", "close_open_parents",
+    "CHECK_TIMEOUT_S", "CONFIG_ERROR_FILE", "FINAL_FLUSH_S", "HTTP_DEFAULTS", "INTERRUPT_FLUSH_S",
+    "LAST_SWEEP", "MAX_BACKOFF_S", "MAX_BATCH_METRICS", "MAX_PARAM_KEY", "MAX_PARAM_VALUE",
+    "OPEN_PARENTS", "PARENT_FILE", "PENDING_FILE", "RUN_FILE", "RunContext", "SweepCallback",
+    "TAG_JOB", "TAG_KIND", "TAG_OVERRIDES", "TAG_SWEEP", "TAG_SWEEP_ID", "TAG_TASK", "Tracker",
+    "TrackingStoreError", "Uploader", "_close_parent_if_open", "_where_main_thread_is",
+    "announce_if_new", "bound_http_retries", "check_store", "close_open_parents",
     "count_config_errors", "experiment_name", "failure_artifact", "flatten",
-    "get_or_create_experiment", "open_client", "output_root", "params_from_config",
-    "read_parent", "retry", "run_name", "sqlite_path", "start_run", "tracking_uri",
-    "ui_address",
+    "get_or_create_experiment", "open_client", "output_root", "params_from_config", "read_parent",
+    "retry", "run_name", "sqlite_path", "start_run", "tracking_uri", "ui_address",
 ]

@@ -24,6 +24,7 @@ from rodexp.tracking.store import (
     TAG_SWEEP_ID,
     TAG_TASK,
     TrackingStoreError,
+    announce_if_new,
     check_store,
     experiment_name,
     get_or_create_experiment,
@@ -97,6 +98,7 @@ class Tracker:
         self._last_step: tuple[int, float | None] | None = None
         self._n_steps = 0
         self._done = threading.Event()
+        self._figures: list[tuple[Any, Path, str | None]] = []  # log_figure: not rendered yet
         every = float(os.environ.get("RODEXP_PROGRESS_S", "30") or 0)
         if every > 0:
             threading.Thread(target=self._progress, args=(every,), daemon=True,
@@ -132,6 +134,7 @@ class Tracker:
     def flush(self, timeout_s: float | None = None) -> bool:
         """Wait until MLflow has every queued record: at most ``timeout_s``, and at most
         ``FINAL_FLUSH_S`` once the store stopped answering. True if it has them all."""
+        self._render_figures()
         up = self._uploader
         up.wake()
         t0 = time.monotonic()
@@ -184,17 +187,36 @@ class Tracker:
         return path
 
     def log_figure(self, fig: Any, filename: str) -> Path:
+        """Keep a matplotlib figure for ``<run dir>/<filename>`` (PNG, 110 dpi, tight box);
+        return that path. The figure is rendered and sent after the run's results: by
+        :meth:`flush` or :meth:`terminate`, after the task's summary metrics were recorded
+        (so a slow or failing plot never delays or loses them), and not at all for a KILLED
+        run. It leaves pyplot's list of open figures at once."""
         path = self.run_dir / filename
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=110, bbox_inches="tight")
         try:
             import matplotlib.pyplot as plt
 
-            plt.close(fig)
-        except Exception:  # noqa: BLE001
+            plt.close(fig)  # the Figure itself stays renderable (its Agg canvas)
+        except Exception:  # noqa: BLE001 - a figure made without pyplot
             pass
-        self.log_artifact(path, str(Path(filename).parent) if "/" in filename else None)
+        self._figures.append((fig, path, str(Path(filename).parent) if "/" in filename
+                              else None))
         return path
+
+    def _render_figures(self) -> None:
+        """Render the figures kept by :meth:`log_figure` and queue them; one that fails is
+        reported (warning, tag ``rodexp.figure_error``) and does not change the run's status."""
+        while self._figures:
+            fig, path, artifact_path = self._figures.pop(0)
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                fig.savefig(path, dpi=110, bbox_inches="tight")
+            except Exception as exc:  # noqa: BLE001 - a plot never fails the run
+                text = f"{path.name}: {type(exc).__name__}: {exc}"[:500]
+                print(f"[rodexp] warning: figure {text}", file=sys.stderr, flush=True)
+                self.set_tag("rodexp.figure_error", text)
+                continue
+            self.log_artifact(path, artifact_path)
 
     # -- progress ------------------------------------------------------------------------
     def _progress(self, every: float) -> None:
@@ -227,6 +249,12 @@ class Tracker:
         ``interrupt_flush_s`` for a KILLED run (Ctrl-C again stops the wait). What it did not
         get is written to ``mlflow_pending.jsonl`` for ``rodexp --recover``. Returns True if
         MLflow has everything."""
+        if status != "KILLED":
+            try:
+                self._render_figures()
+            except KeyboardInterrupt:  # Ctrl-C while plotting: the rest is not rendered
+                self._figures.clear()
+        self._figures.clear()
         self._done.set()
         if not self._jsonl.closed:
             self._jsonl.close()
@@ -297,7 +325,7 @@ def start_run(cfg: Any, run_dir: Path, hydra_cfg: Any | None) -> Tracker:
 
     root = output_root(cfg)
     uri = tracking_uri(root)
-    check_store(uri)
+    announce_if_new(uri, check_store(uri))
     client = open_client(uri)
     exp_name = experiment_name(cfg)
     try:

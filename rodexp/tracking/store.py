@@ -91,8 +91,9 @@ def sqlite_path(uri: str) -> str | None:
     return None if path in ("", ":memory:") else path
 
 
-def check_store(uri: str, timeout_s: float = CHECK_TIMEOUT_S) -> None:
-    """Fail fast (TrackingStoreError naming ``uri``) when the tracking store cannot be used.
+def check_store(uri: str, timeout_s: float = CHECK_TIMEOUT_S) -> bool:
+    """Fail fast (TrackingStoreError naming ``uri``) when the tracking store cannot be used;
+    return True for a SQLite store that has no MLflow schema yet (MLflow creates it next).
 
     * ``http(s)://``: ``GET <uri>/health`` must get an answer within ``timeout_s`` (any HTTP
       status counts as an answer: a proxy or another server layout is not second-guessed);
@@ -110,9 +111,9 @@ def check_store(uri: str, timeout_s: float = CHECK_TIMEOUT_S) -> None:
         url = uri.rstrip("/") + "/health"
         try:
             with urllib.request.urlopen(url, timeout=timeout_s):  # noqa: S310 - the user's URI
-                return
+                return False
         except urllib.error.HTTPError:
-            return  # it answered
+            return False  # it answered
         except (OSError, ValueError) as exc:
             reason = getattr(exc, "reason", exc)
             raise TrackingStoreError(
@@ -120,7 +121,7 @@ def check_store(uri: str, timeout_s: float = CHECK_TIMEOUT_S) -> None:
                 f"running? Or {hint}") from None
     path = sqlite_path(uri)
     if path is None:
-        return
+        return False
     db = Path(path)
     import sqlite3
 
@@ -142,7 +143,8 @@ def check_store(uri: str, timeout_s: float = CHECK_TIMEOUT_S) -> None:
         con = sqlite3.connect(str(db), timeout=timeout_s)
         try:
             con.execute("BEGIN IMMEDIATE")  # needs write access to the file and its folder
-            con.execute("SELECT count(*) FROM sqlite_master").fetchone()
+            new = con.execute("SELECT count(*) FROM sqlite_master WHERE type = 'table' AND "
+                              "name = 'alembic_version'").fetchone()[0] == 0
             con.execute("ROLLBACK")
         finally:
             con.close()
@@ -155,6 +157,15 @@ def check_store(uri: str, timeout_s: float = CHECK_TIMEOUT_S) -> None:
         reason = next((v for k, v in why.items() if k in text), text)
         raise TrackingStoreError(f"MLflow tracking store {uri} is not usable: {reason} "
                                  f"({text}); {hint}") from None
+    return new
+
+
+def announce_if_new(uri: str, new: bool) -> None:
+    """One line when MLflow is about to create a store's schema (the first run on a new
+    SQLite store takes several seconds longer: MLflow runs all its schema migrations)."""
+    if new:
+        print(f"[rodexp] creating the MLflow store {sqlite_path(uri)} (a new store: MLflow "
+              "sets up its tables, a few seconds, once)", flush=True)
 
 
 def retry(fn, *args, attempts: int = 8, **kwargs):

@@ -19,6 +19,7 @@ from rodexp.tracking.store import (
     TAG_SWEEP,
     TAG_SWEEP_ID,
     TAG_TASK,
+    announce_if_new,
     check_store,
     experiment_name,
     get_or_create_experiment,
@@ -96,7 +97,7 @@ class SweepCallback(_callback_base()):  # type: ignore[misc]
         root = output_root(config)
         uri = tracking_uri(root)
         with exit_on_user_error("tracking error"):
-            check_store(uri)
+            announce_if_new(uri, check_store(uri))
         client = open_client(uri)
         exp_id = get_or_create_experiment(client, experiment_name(config), root, uri)
         overrides = list(config.hydra.overrides.task)
