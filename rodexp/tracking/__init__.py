@@ -31,10 +31,12 @@ The loop never waits on the network
 -----------------------------------
 Every record goes to the run folder first: per-step metrics are appended to ``metrics.jsonl``
 as they happen (flushed each line, so a killed process keeps every completed step), artifacts
-are written there before they are sent. MLflow gets everything from ONE background thread
-(:class:`_Uploader`) that sends the queued records in order: metrics in batches (at most every
-``flush_every_s`` seconds or ``flush_every_n`` values), params, tags, artifacts, and at the end
-the run's status. A record leaves the queue only once MLflow has it. When the store does not
+are written there before they are sent. Figures are rendered last, once the task's results are
+recorded (:meth:`Tracker.log_figure`). MLflow gets everything from ONE background thread
+(:class:`~rodexp.tracking.uploader.Uploader`) that sends the queued records in order: metrics
+in batches (at most every ``flush_every_s`` seconds or ``flush_every_n`` values), params, tags,
+artifacts, and at the end the run's status; MLflow's ``log_batch`` keeps each request within
+its limits. A record leaves the queue only once MLflow has it. When the store does not
 answer, the thread backs off (1, 2, 4 ... 30 s) and tries again, while the loop runs on at
 full speed; each attempt is bounded by MLflow's own HTTP settings, which rodexp sets unless
 you did (``MLFLOW_HTTP_REQUEST_TIMEOUT`` = 20 s, ``MLFLOW_HTTP_REQUEST_MAX_RETRIES`` = 2,

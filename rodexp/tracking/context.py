@@ -16,6 +16,9 @@ class RunContext:
     Attributes: ``cfg`` (the resolved config), ``run_dir``, ``output_root``, ``cache_dir``,
     ``seed``, ``run_id``, ``tracker``, ``overrides`` (the command line's overrides of this
     job, e.g. ``["features=pca", "features.p=2"]``).
+
+    The ``log_*`` and ``set_tag`` methods are the tracker's (``ctx.tracker.log_metrics`` is
+    the same call); they stay on the context because every task logs through ``ctx``.
     """
 
     def __init__(self, cfg: Any, run_dir: Path, tracker: Tracker,
