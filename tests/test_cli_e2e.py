@@ -100,6 +100,15 @@ def test_multirun_joblib_groups_children_under_one_parent(shared_outputs):
     assert client.get_run(parent.info.run_id).info.status == "FINISHED"
 
 
+def test_paths_cache_dir_is_where_the_features_are_cached(outputs, tmp_path):
+    """``paths.cache_dir`` (conf/paths/default.yaml) is read: the fitted features go there."""
+    cache = tmp_path / "elsewhere"
+    _run(["features=pca", "task.fit.samples=300", "task.plots=false",
+          f"paths.cache_dir={cache}"], outputs)
+    assert list((cache / "features").iterdir()), "no features cache entry"
+    assert not (outputs / "cache" / "features").exists()
+
+
 def test_failed_run_is_marked_failed_and_keeps_its_data(outputs, fixture_site):
     proc = _run(["task=fixture_fail", "task.fail_after=4"], outputs, check=False,
                 extra_env={"PYTHONPATH": str(fixture_site)})

@@ -26,7 +26,10 @@ class RunContext:
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         self.output_root = output_root(cfg)
-        self.cache_dir = self.output_root / "cache"
+        # paths.cache_dir (conf/paths/default.yaml: <output_root>/cache unless set)
+        paths = cfg.get("paths") or {}
+        self.cache_dir = Path(str(paths.get("cache_dir") or self.output_root / "cache"))
+        self.cache_dir = self.cache_dir.expanduser().resolve()
         self.seed = int(cfg.get("seed", 0) or 0)
         self.tracker = tracker
         self.run_id = tracker.run_id
