@@ -8,9 +8,9 @@ safeguard ``tau``) and ``r1_paper``, ``sr1_paper``, ``dfp_paper``, ``bfgs_paper`
 with pinv as in the authors' MATLAB code). ``sr1``, ``dfp``, ``bfgs`` with ``tau=0`` are the
 previous design, kept for the side-by-side comparison.
 
-With ``frame='learned'`` and ``step=1`` a step takes the fused fast path
-``updates._learned_fast`` (equal to the general path to rounding, tested) and falls back to
-the general path whenever the data are unusual.
+A step is ``update()`` -> ``_step()`` (the guard ``updates.unit_pair``, the frame, e.g.
+``updates.polar_frame`` of the companion) -> the rule (``updates.r1_step`` or
+``updates.quasi_newton_step``), where the formulas are written.
 """
 
 from __future__ import annotations
@@ -81,7 +81,9 @@ class R1(EstimatorBase):
 
     def _step(self, J, u, y):
         c = self.cfg
-        return updates._r1(J, u, y, c.step, c.u_min)  # J, u, y checked by update()
+        with np.errstate(all="ignore"):
+            pair, status = updates.unit_pair(u, y, c.u_min)  # J, u, y checked by update()
+            return (J, status) if pair is None else updates.r1_step(J, pair, c.step)
 
 
 class _QuasiNewton(EstimatorBase):
@@ -103,29 +105,22 @@ class _QuasiNewton(EstimatorBase):
             )
         self.A_ = J0.copy()
 
-    def _frame(self, J: np.ndarray, u: np.ndarray, y: np.ndarray):
-        """``(Q, k)``: the frame (p, q) and its rank, or ``(None, None)`` for polar(J)."""
-        c = self.cfg
-        if c.frame == "identity":
-            return updates._eye(J.shape[0]), J.shape[0]
-        if c.frame == "polar":
-            return None, None
-        # A_ is finite (started at the checked J0; r1 never returns non-finite values)
-        self.A_, _ = updates._r1(self.A_, u, y, 1.0, c.u_min)
-        return updates._polar_Qk(self.A_)
-
     def _step(self, J, u, y):
+        """The guard, the frame, one step of the rule (``updates.quasi_newton_step``)."""
         c = self.cfg
-        if c.frame == "learned" and c.step == 1.0:
-            out = updates._learned_fast(type(self)._kind, J, self.A_, u, y, c.eps, c.u_min,
-                                        c.tau)
-            if out is not None:
-                J_new, self.A_, status = out
-                return J_new, status
-        Q, k = self._frame(J, u, y)  # a valid frame by construction: no need to re-check it
-        return updates._quasi_newton_checked(
-            type(self)._kind, J, u, y, c.step, c.eps, c.u_min, Q, c.tau, k
-        )
+        with np.errstate(all="ignore"):
+            pair, status = updates.unit_pair(u, y, c.u_min)
+            if pair is None:
+                return J, status
+            if c.frame == "learned":  # the companion R1 estimate A_ and its polar frame
+                self.A_, _ = updates.r1_step(self.A_, pair)
+                frame = updates.polar_frame(self.A_)
+            elif c.frame == "polar":
+                frame = updates.polar_frame(J)
+            else:
+                frame = updates.identity_frame(J.shape[0])
+            return updates.quasi_newton_step(self._kind, J, pair, frame, step=c.step,
+                                             eps=c.eps, tau=c.tau)
 
 
 @dataclass

@@ -134,6 +134,7 @@ from __future__ import annotations
 
 import math
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg import lapack as _lapack
@@ -248,39 +249,63 @@ def _result(J, J_new, status, full_output):
     return (J_new, status) if full_output else J_new
 
 
+def _all_finite(X: np.ndarray) -> bool:
+    """True when every entry of X is finite: one sum of squares (inf and NaN propagate),
+    and the entries one by one only when it is not finite (huge entries overflow it)."""
+    v = X.ravel()
+    return math.isfinite(float(v.dot(v))) or bool(np.isfinite(v).all())
+
+
 def _check_step(step: float) -> None:
     if not (0.0 < step <= 1.0):
         raise ValueError(f"step must be in (0, 1], got {step}")
 
 
-def _normalised(J, u, y, u_min):
-    """``(u/|u|, y/|u|, r)`` or a skip status; see the module docstring.
+def _check_tau(tau: float) -> None:
+    if not (0.0 <= tau < 1.0):
+        raise ValueError(f"tau must be in [0, 1), got {tau}")
 
-    ``J`` must be finite; call it under ``np.errstate(all="ignore")``. Each finiteness test
-    is a sum of squares that is also used for the norms; only when one of them is not finite
-    (or out of the float range) are the entries tested one by one.
-    """
-    un = _norm_ss(u, float(u @ u))
+
+def _is_exact(n_r: float, n_y: float, Ju: np.ndarray) -> bool:
+    """The exactness test ``|r| <= 4 eps (|y| + |J u|)`` of a residual ``r = y - J u``.
+    ``|J u|`` is only computed when the bound ``|J u| <= |y| + |r|`` leaves it open."""
+    if n_r > 4.0 * _EPS_MACH * (2.0 * n_y + n_r):
+        return False
+    return n_r <= 4.0 * _EPS_MACH * (n_y + _norm(Ju))
+
+
+# ----------------------------------------------------------------------------- the guard
+
+
+class UnitPair(NamedTuple):
+    """The data of one step scaled by ``1/|u|`` (the rules are homogeneous of degree 0):
+    ``uh = u/|u|: (q,)``, ``yh = y/|u|: (p,)`` and ``n_yh = |yh|``."""
+
+    uh: np.ndarray
+    yh: np.ndarray
+    n_yh: float
+
+
+def unit_pair(u: np.ndarray, y: np.ndarray, u_min: float) -> tuple[UnitPair | None, UpdateStatus]:
+    """The one guard of every secant rule: ``(UnitPair, UPDATED)``, or ``(None, status)``
+    with status ``skipped_nonfinite`` (u or y not finite) or ``skipped_small_u``
+    (``|u| < u_min``). u, y: float arrays; call it under ``np.errstate(all="ignore")``.
+    The finiteness tests are the sums of squares that also give the norms; the entries are
+    tested one by one only when a sum is not finite or out of the float range."""
+    un = _norm_ss(u, float(u.dot(u)))
     if not math.isfinite(un):
         return None, UpdateStatus.NONFINITE
-    if not float(y @ y) < _INF and not np.isfinite(y).all():
-        return None, UpdateStatus.NONFINITE
     if un < u_min or un == 0.0:
-        return None, UpdateStatus.SMALL_U
-    uh = u / un
+        finite_y = float(y.dot(y)) < _INF or np.isfinite(y).all()
+        return None, UpdateStatus.SMALL_U if finite_y else UpdateStatus.NONFINITE
     yh = y / un
-    Ju = J @ uh
-    r = yh - Ju
-    ss_r = float(r @ r)
-    ss_yh = float(yh @ yh)
-    if not (ss_r < _INF and ss_yh < _INF) and not (
-        np.isfinite(yh).all() and np.isfinite(r).all()
-    ):
+    ss_yh = float(yh.dot(yh))
+    if not ss_yh < _INF and not np.isfinite(yh).all():
         return None, UpdateStatus.NONFINITE
-    n_yh = _norm_ss(yh, ss_yh)
-    if _norm_ss(r, ss_r) <= 4.0 * _EPS_MACH * (n_yh + _norm(Ju)):
-        return None, UpdateStatus.EXACT
-    return (uh, yh, r, n_yh), UpdateStatus.UPDATED
+    return UnitPair(u / un, yh, _norm_ss(yh, ss_yh)), UpdateStatus.UPDATED
+
+
+# ----------------------------------------------------------------------------- kernels
 
 
 def polar(J: np.ndarray, rtol: float | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -311,30 +336,105 @@ def _svd_rank(J, rtol=None):
     return U, s, Vt, k
 
 
-def _polar_Q(J: np.ndarray) -> np.ndarray:
-    """The polar factor Q of a finite float (p, q) array: ``polar(J)[0]`` without S."""
-    return _polar_Qk(J)[0]
+class Frame(NamedTuple):
+    """An identification of feature and DOF space: ``Q: (p, q)`` a partial isometry of rank
+    ``k``, and ``Vt: (k, q)`` orthonormal rows with ``Q^T Q = Vt^T Vt`` (the domain projector
+    ``P_D``; only used when ``k < q``)."""
+
+    Q: np.ndarray
+    k: int
+    Vt: np.ndarray
 
 
-def _polar_Qk(J: np.ndarray) -> tuple[np.ndarray, int]:
-    """``(Q, k)``: the polar factor of a finite float (p, q) array and its rank k."""
-    U, _, Vt, k = _svd_rank(J)
-    if k == Vt.shape[0]:
-        return U @ Vt, k
-    return U[:, :k] @ Vt[:k], k
+def polar_frame(A: np.ndarray) -> Frame:
+    """The frame of the polar factor of a finite float (p, q) array: one LAPACK call (gesdd),
+    ``Q = U_k V_k^T`` (``polar(A)[0]``)."""
+    U, sv, Vt, info = _lapack.dgesdd(A, compute_uv=1, full_matrices=0)
+    m = sv.shape[0]
+    if info == 0 and sv[m - 1] > max(A.shape) * _EPS_MACH * sv[0]:  # full rank m: no slicing
+        return Frame(U.dot(Vt), m, Vt)
+    U, _, Vt, k = _svd_rank(A)
+    return Frame(U[:, :k].dot(Vt[:k]), k, Vt[:k])
 
 
-def _identification(J: np.ndarray, Q: np.ndarray | None):
-    p, q = J.shape
+def identity_frame(n: int) -> Frame:
+    """``Q = I`` (n, n): the literal textbook formulas (p = q = n)."""
+    return Frame(_eye(n), n, _eye(n))
+
+
+def _frame_of(J: np.ndarray, Q: np.ndarray | None) -> Frame:
+    """The frame of the public rules' argument ``Q`` (checked), or polar(J) for None."""
     if Q is None:
-        Q = _polar_Q(J)
-        return Q, Q.T @ J
+        return polar_frame(J)
+    p, q = J.shape
     Q = np.asarray(Q, dtype=float)
     if Q.shape != (p, q):
         raise ValueError(f"Q must have shape (p, q) = ({p}, {q}), got {Q.shape}")
     if not (np.all(np.isfinite(Q)) and np.allclose(Q @ Q.T @ Q, Q, rtol=0.0, atol=1e-8)):
         raise ValueError("Q must be a finite partial isometry (Q Q^T Q = Q), e.g. polar(A)[0]")
-    return Q, Q.T @ J
+    _, sv, Vt = np.linalg.svd(Q, full_matrices=False)  # singular values 1 (k of them) or 0
+    k = int(np.sum(sv > 0.5))
+    return Frame(Q, k, Vt[:k])
+
+
+def _typical_gain(Sk: np.ndarray, q: int) -> float:
+    """``mu``: the geometric mean of the singular values of the symmetric core ``S = V Sk V^T``
+    above ``q eps sigma_max`` (the |eigenvalues| of the symmetric Sk (k, k), one LAPACK call,
+    syevd); 1 if S = 0, inf if S is not finite."""
+    if not _all_finite(Sk):
+        return _INF
+    w, _, info = _lapack.dsyevd(Sk, compute_v=0)
+    if info != 0:
+        w = np.linalg.eigvalsh(Sk)
+    sv = sorted((abs(x) for x in w.tolist()), reverse=True)
+    if not sv or not sv[0] > 0.0:
+        return 1.0
+    tol = q * _EPS_MACH * sv[0]
+    logs = [math.log(x) for x in sv if x > tol]
+    return math.exp(sum(logs) / len(logs))
+
+
+def _core(J: np.ndarray, frame: Frame, uh: np.ndarray, yh: np.ndarray) -> tuple:
+    """The symmetric core of J (p, q) in ``frame`` and the data seen in the domain (module
+    docstring), in fused products: ``(M, c, Su, rc, r_perp, mu)`` with ``M = S_c - Q^T J``
+    (q, q) (so that ``J_pre = J + Q M``), ``c`` (q,), ``Su = S_c u`` (q,),
+    ``rc = Q^T r = c - S_c u`` (q,), ``r_perp = (I - Q Q^T) r`` (p,) (None when
+    ``Q Q^T = I``: k = p < q) and ``mu`` the completion weight.
+    With ``C = Q^T J`` and ``g = y - J u`` (the residual of J)::
+
+        k = q (P_D = I):  S_c = sym(C),  c = Q^T y
+        k < q:            Sk = Vt sym(C) Vt^T (k, k),  S = Vt^T Sk Vt,  mu = gain(Sk),
+                          S_c = S + mu (I - P_D),  c = Q^T y + mu (I - P_D) u
+        r_perp = (I - Q Q^T) g,  None when k = p (Q Q^T = I: nothing outside range(Q))
+
+    (``(I - Q Q^T) J_pre = (I - Q Q^T) J``, so r_perp is the same for J and J_pre.)"""
+    Q, k, Vt = frame
+    p, q = J.shape
+    QT = Q.T
+    C = QT.dot(J)
+    c = QT.dot(yh)
+    r_perp = None
+    if k < p:  # range(Q) is not all of R^p: the residual outside it
+        g = yh - J.dot(uh)
+        r_perp = g - Q.dot(QT.dot(g))
+    if k == q:
+        S = 0.5 * (C + C.T)
+        Su = S.dot(uh)
+        return S - C, c, Su, c - Su, r_perp, 1.0
+    V = Vt.T
+    Sk = Vt.dot(0.5 * (C + C.T)).dot(V)
+    mu = _typical_gain(Sk, q)
+    S = V.dot(Sk.dot(Vt))
+    mu_u_perp = mu * (uh - V.dot(Vt.dot(uh)))
+    Su = S.dot(uh)
+    rc = c - Su  # the completion cancels: c_completed - S_c u = Q^T y - S u
+    S_c = S + mu * (_eye(q) - V.dot(Vt))
+    return S_c - C, c + mu_u_perp, Su + mu_u_perp, rc, r_perp, mu
+
+
+def _sym2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a b^T + b a^T`` (n, n)."""
+    return a[:, None] * b + b[:, None] * a
 
 
 # ----------------------------------------------------------------------------- R1
@@ -361,305 +461,127 @@ def r1(
     """
     _check_step(step)
     J, u, y = check_shapes(J, u, y)
-    J_new, status = _r1(J, u, y, step, u_min)
+    with np.errstate(all="ignore"):
+        pair, status = unit_pair(u, y, u_min)
+        J_new, status = (J, status) if pair is None else r1_step(J, pair, step)
     return (J_new, status) if full_output else J_new
 
 
-def _r1(J, u, y, step, u_min):
-    """Body of ``r1`` on checked arrays (``check_shapes``): ``(J_new, status)``."""
-    with np.errstate(all="ignore"):
-        data, status = _normalised(J, u, y, u_min)
-        if data is None:
-            return J, status
-        uh, _, r, _ = data
-        dJ = r[:, None] * uh  # = np.outer(r, uh)
-        J_new = J + (dJ if step == 1.0 else step * dJ)
-    if not np.isfinite(J_new).all():
+def r1_step(J: np.ndarray, pair: UnitPair, step: float = 1.0) -> tuple[np.ndarray, UpdateStatus]:
+    """One R1 step on a finite J (p, q) and a guarded pair (``unit_pair``; under
+    ``np.errstate(all="ignore")``): ``(J_new, status)``, J itself when nothing changes."""
+    uh, yh, n_yh = pair
+    Ju = J.dot(uh)
+    r = yh - Ju
+    n_r = _norm_ss(r, float(r.dot(r)))
+    if not math.isfinite(n_r):
         return J, UpdateStatus.NONFINITE
-    return J_new, status
+    if _is_exact(n_r, n_yh, Ju):
+        return J, UpdateStatus.EXACT
+    dJ = r[:, None] * uh  # r u^T / (u^T u), |uh| = 1
+    J_new = J + (dJ if step == 1.0 else step * dJ)
+    if not _all_finite(J_new):
+        return J, UpdateStatus.NONFINITE
+    return J_new, UpdateStatus.UPDATED
 
 
 # ----------------------------------------------------------------------------- SR1, DFP, BFGS
 
 
-def _quasi_newton(kind, J, u, y, step, eps, u_min, Q, full_output, tau=0.0):
-    """Shared body of ``sr1``, ``dfp``, ``bfgs``; see the module docstring."""
-    _check_step(step)
-    if not (0.0 <= tau < 1.0):
-        raise ValueError(f"tau must be in [0, 1), got {tau}")
-    J, u, y = check_shapes(J, u, y)
-    Q, _ = _identification(J, Q)
-    J_new, status = _quasi_newton_checked(kind, J, u, y, step, eps, u_min, Q, tau)
-    return (J_new, status) if full_output else J_new
+def quasi_newton_step(
+    kind: str, J: np.ndarray, pair: UnitPair, frame: Frame, *, step: float = 1.0,
+    eps: float = DEFAULT_EPS, tau: float = 0.0,
+) -> tuple[np.ndarray, UpdateStatus]:
+    """One SR1 / DFP / BFGS step (``kind``) of a finite J (p, q) in ``frame`` with a guarded
+    pair (``unit_pair``), under ``np.errstate(all="ignore")``: ``(J_new, status)``.
 
+    The formulas of ``sr1``, ``dfp`` and ``bfgs`` with the core of ``_core`` (u = uh, |u| = 1)::
 
-def _quasi_newton_checked(kind, J, u, y, step, eps, u_min, Q, tau=0.0, k=None):
-    """``_quasi_newton`` on checked arrays and a valid frame ``Q`` (p, q) of rank ``k`` (None:
-    not known), or ``Q = None`` for the polar factor of J: ``(J_new, status)``."""
-    with np.errstate(all="ignore"):
-        if Q is None:
-            Q, k = _polar_Qk(J)
-        out = _qn_body(kind, J, u, y, step, eps, u_min, Q, tau, k)
-    J_new, status = out
-    if not status.skipped and status is not UpdateStatus.EXACT and not np.isfinite(J_new).all():
-        return J, UpdateStatus.NONFINITE
-    return out
+        J_new = J + Q (M + step dS) + step r_perp w^T        (J_pre = J + Q M)
 
+        sr1:  dS = r_c r_c^T / (r_c^T u)                               w = u
+        dfp:  dS = (r_c c^T + c r_c^T) / (c^T u) - (r_c^T u) c c^T / (c^T u)^2
+                                                                        w = c / (c^T u)
+        bfgs: dS = c c^T / (c^T u) - (S_c u)(S_c u)^T / (u^T S_c u)    w = c / (c^T u)
+        psb:  dS = r_c u^T + u r_c^T - (r_c^T u) u u^T                 w = u
 
-def _ill_conditioned(kind, A, s, ya, tau, ns, n_ya):
-    """True when the pair ``(s, ya)`` fails the method's conditioning test at level ``tau``
-    (cosines, see ``sr1`` / ``dfp`` / ``bfgs``): the step is then a PSB step."""
-    if kind == "sr1":
-        rr = ya - A @ s
-        return not abs(float(rr @ s)) >= tau * _norm(rr) * ns
-    if not float(ya @ s) >= tau * n_ya * ns:
-        return True
-    if kind == "bfgs":
-        As = A @ s
-        return not float(s @ As) >= tau * _norm(As) * ns
-    return False
-
-
-def _qn_body(kind, J, u, y, step, eps, u_min, Q, tau=0.0, k=None):
-    """See the module docstring. ``k``: the rank of the frame Q if known (``k == q``, a
-    frame of full column rank, makes ``P_D = I``: no completion and a shorter path)."""
-    data, status = _normalised(J, u, y, u_min)
-    if data is None:
-        return J, status
-    uh, yh, _, n_yh = data
-    q = J.shape[1]
-    QT = Q.T
-    C = QT @ J
-    if k == q:  # P_D = Q^T Q = I: S = sym(C), S_c = S, c = Q^T y
-        S = 0.5 * (C + C.T)
-        J_pre = J + Q @ (S - C)
-        Jpu = J_pre @ uh
-        r = yh - Jpu
-        S_c = S
-        c = QT @ yh
-        r_perp = r - Q @ (c - S @ uh)  # Q^T r = c - S u
-        mu = 1.0
-    else:
-        P_D = QT @ Q
-        S = P_D @ (0.5 * (C + C.T)) @ P_D
-        J_pre = J + Q @ (S - C)  # = Q S + (I - Q Q^T) J; = J when Q^T J = S
-        Jpu = J_pre @ uh
-        r = yh - Jpu
-        mu = _typical_gain(S, q)
-        u_perp = uh - P_D @ uh
-        S_c = S + mu * (_eye(q) - P_D)  # completed core (q, q)
-        c = QT @ yh + mu * u_perp  # "y seen in the domain"; = S_c u when y = J_pre u
-        r_perp = r - Q @ (QT @ r)  # the residual outside range(Q)
-    ss_r = float(r @ r)
-    ss_c = float(c @ c)
-    if not (ss_r < _INF and ss_c < _INF) and not (
-        np.isfinite(r).all() and np.isfinite(c).all()
-    ):
-        return J, UpdateStatus.NONFINITE
-    if not math.isfinite(mu):
-        return J, UpdateStatus.NONFINITE
-    if _norm_ss(r, ss_r) <= 4.0 * _EPS_MACH * (n_yh + _norm(Jpu)):
-        return J_pre, UpdateStatus.EXACT
-    n_uh = 1.0  # uh = u / |u|
-    n_c = _norm_ss(c, ss_c)
-    if tau > 0.0 and _ill_conditioned(kind, S_c, uh, c, tau, n_uh, n_c):
-        kind, status = "psb", UpdateStatus.FALLBACK
-    dS = _core_update(kind, S_c, uh, c, eps, n_uh, n_c)
-    if dS is None:
-        return J, UpdateStatus.DEGENERATE
-    if kind in ("sr1", "psb"):
-        v, n_v = uh, n_uh  # outside range(Q) there is no symmetry: Broyden's least change
-    else:
-        v, n_v = c, n_c  # the least change in the method's weighted norm, M u = c
-    vu = float(v @ uh)
-    if not abs(vu) > eps * n_v:
-        return J, UpdateStatus.DEGENERATE
-    dJ = Q @ dS + r_perp[:, None] * (v / vu)
-    return J_pre + (dJ if step == 1.0 else step * dJ), status
-
-
-def _typical_gain(S, q):
-    """The geometric mean of the non-zero singular values of S (q, q); 1 if S = 0, inf if S
-    is not finite."""
-    if not (math.isfinite(float(S.sum())) or np.isfinite(S).all()):
-        return _INF
-    _, sv, _, info = _lapack.dgesdd(S, compute_uv=0)  # = np.linalg.svd(S, compute_uv=False)
-    if info != 0:
-        sv = np.linalg.svd(S, compute_uv=False)
-    sv = sv.tolist()
-    if not sv[0] > 0:
-        return 1.0
-    tol = q * _EPS_MACH * sv[0]
-    logs = 0.0
-    n = 0
-    for x in sv:
-        if x > tol:
-            logs += math.log(x)
-            n += 1
-    return math.exp(logs / n) if n else 1.0
-
-
-def _learned_fast(kind, J, A, u, y, eps, u_min, tau):
-    """Fast path of one ``sr1`` / ``dfp`` / ``bfgs`` plugin step with ``frame='learned'``
-    and ``step = 1``: ``(J_new, A_new, status)``, or None whenever anything is unusual
-    (tiny or non-finite data, a frame without full column rank (p < q), an exact or
-    degenerate pair); the caller then takes the general path (``_r1`` on the companion A,
-    ``_polar_Qk``, ``_qn_body``), which it equals to rounding (tested).
-
-    The same formulas in fewer NumPy calls, with ``P_D = I``: ``S = sym(C)``, ``c = Q^T y``,
-    ``r_c = c - S u``, ``r_perp = (I - Q Q^T)(y - J u)`` and
-    ``J_new = J + Q (S - C + dS) + r_perp w^T`` (``J_pre = J + Q (S - C)``).
+    The safeguard: a pair that fails the method's cosine test at ``tau`` gets the PSB step.
     """
-    ss_u = float(u @ u)
-    if not (1e-280 < ss_u < 1e280):
-        return None
-    un = math.sqrt(ss_u)
-    if un < u_min:
-        return None
-    with np.errstate(all="ignore"):
-        uh = u / un
-        yh = y / un
-        # the companion: Broyden's update of A (``_r1``)
-        Au = A @ uh
-        rA = yh - Au
-        ss_rA = float(rA @ rA)
-        ss_yh = float(yh @ yh)
-        if not (ss_rA < 1e280 and ss_yh < 1e280):
-            return None
-        n_yh = math.sqrt(ss_yh)
-        n_rA = math.sqrt(ss_rA)
-        if n_rA <= 4.0 * _EPS_MACH * (2.0 * n_yh + n_rA):  # |A u| <= |y| + |r|: near exact
-            return None
-        A_new = A + rA[:, None] * uh
-        # the frame: polar factor of A_new (``_polar_Qk``) of full rank min(p, q)
-        U, sv, Vt, info = _lapack.dgesdd(A_new, compute_uv=1, full_matrices=0)
-        p, q = J.shape
-        m = min(p, q)
-        if info != 0 or not sv[m - 1] > max(p, q) * _EPS_MACH * sv[0]:
-            return None
-        Q = U @ Vt
-        QT = Q.T
-        C = QT @ J
-        c = QT @ yh
-        if m == q:  # P_D = I: S = sym(C), S_c = S
-            S = 0.5 * (C + C.T)
-            Su = S @ uh
-            rc = c - Su
-            g = yh - J @ uh
-            r_perp = g - Q @ (QT @ g)  # (I - Q Q^T)(y - J u)
-            ss_rp = float(r_perp @ r_perp)
-            M = S - C  # J_pre = J + Q M
-        else:  # p < q: Q Q^T = I, so J = Q C, J_pre = Q S and r_perp = 0
-            V = Vt.T
-            Sk = Vt @ (0.5 * (C + C.T)) @ V  # (p, p) symmetric: S = V Sk V^T
-            # S's non-zero singular values: |eigenvalues| of Sk (symmetric eigensolver)
-            w, _, info = _lapack.dsyevd(Sk, compute_v=0)
-            svk = sorted((abs(x) for x in w.tolist()), reverse=True)
-            if info != 0 or not svk[0] > 0.0:
-                return None
-            tol = q * _EPS_MACH * svk[0]
-            logs = [math.log(x) for x in svk if x > tol]
-            mu = math.exp(sum(logs) / len(logs))
-            S = V @ (Sk @ Vt)
-            u_perp = uh - V @ (Vt @ uh)
-            rc = c - S @ uh  # = c_completed - S_c u
-            c = c + mu * u_perp
-            Su = S @ uh + mu * u_perp  # = S_c u
-            S = S + mu * (_eye(q) - V @ Vt)  # S_c, the completed core
-            r_perp = None
-            ss_rp = 0.0
-            M = S - C  # J_pre = J + Q M = Q S (Q kills the completion)
-        ss_rc = float(rc @ rc)
-        ss_c = float(c @ c)
-        nr2 = ss_rc + ss_rp
-        if not (nr2 < 1e280 and ss_c < 1e280):
-            return None
-        nr = math.sqrt(nr2)
-        if nr <= 4.0 * _EPS_MACH * (2.0 * n_yh + nr):  # near the exactness test: general path
-            return None
-        n_c = math.sqrt(ss_c)
-        n_rc = math.sqrt(ss_rc)
-        status = UpdateStatus.UPDATED
-        w = uh
-        dS = None
-        if kind == "sr1":
-            den = float(rc @ uh)
-            if tau > 0.0 and not abs(den) >= tau * n_rc:
-                status = UpdateStatus.FALLBACK
-            elif abs(den) > eps * n_rc:
-                dS = rc[:, None] * (rc / den)
-            else:
-                return None
-        else:
-            cu = float(c @ uh)
-            if tau > 0.0 and not cu >= tau * n_c:
-                status = UpdateStatus.FALLBACK
-            elif not abs(cu) > eps * n_c:
-                return None
-            elif kind == "dfp":
-                cd = c / cu
-                dS = rc[:, None] * cd + c[:, None] * (rc / cu) - float(rc @ uh) * (cd[:, None] * cd)
-                w = cd
-            else:
-                sSs = float(uh @ Su)
-                n_Su = math.sqrt(float(Su @ Su))
-                if tau > 0.0 and not sSs >= tau * n_Su:
-                    status = UpdateStatus.FALLBACK
-                elif not (n_Su > 0.0 and abs(sSs) > eps * n_Su):
-                    return None
-                else:
-                    cd = c / cu
-                    dS = c[:, None] * cd - Su[:, None] * (Su / sSs)
-                    w = cd
-        if dS is None:  # PSB: (r_c u^T + u r_c^T) - (r_c^T u) u u^T, |u| = 1
-            dS = rc[:, None] * uh + uh[:, None] * rc - float(rc @ uh) * (uh[:, None] * uh)
-            w = uh
-        J_new = J + Q @ (M + dS)
-        if r_perp is not None:
-            J_new += r_perp[:, None] * w
-        if not math.isfinite(float(J_new.sum())):
-            return None
-    return J_new, A_new, status
+    uh, yh, n_yh = pair
+    M, c, Su, rc, r_perp, mu = _core(J, frame, uh, yh)
+    ss_rc, ss_c = float(rc.dot(rc)), float(c.dot(c))
+    ss_rp = 0.0 if r_perp is None else float(r_perp.dot(r_perp))
+    if math.isfinite(mu) and ss_rc + ss_rp < _INF and ss_c < _INF:
+        n_r, n_rc, n_c = math.sqrt(ss_rc + ss_rp), math.sqrt(ss_rc), math.sqrt(ss_c)
+    else:  # rare: not finite, or the squares overflow
+        if not (math.isfinite(mu) and _all_finite(rc) and _all_finite(c)
+                and (r_perp is None or _all_finite(r_perp))):
+            return J, UpdateStatus.NONFINITE
+        n_rc, n_c = _norm(rc), _norm(c)
+        n_r = math.hypot(n_rc, 0.0 if r_perp is None else _norm(r_perp))
+    if n_r <= 4.0 * _EPS_MACH * (2.0 * n_yh + n_r):  # possibly exact: J's, then J_pre's
+        for J_exact in (J, J + frame.Q.dot(M)):
+            Ju = J_exact.dot(uh)
+            if _is_exact(_norm(yh - Ju), n_yh, Ju):
+                return J_exact, UpdateStatus.EXACT
 
-
-def _core_update(kind, A, s, ya, eps, ns=None, n_ya=None):
-    """Textbook update ``dA`` of the symmetric core ``A (k, k)`` with the pair ``(s, ya)``,
-    or None when a denominator fails its test (skip). Zero when ``A s = ya``.
-    ``ns``, ``n_ya``: ``|s|``, ``|ya|`` if already known."""
-    As = A @ s
-    rr = ya - As
-    if not rr.any():
-        return np.zeros_like(A)
-    if ns is None:
-        ns = _norm(s)
+    status = UpdateStatus.UPDATED
+    dS = None
     if kind == "sr1":
-        den = float(rr @ s)
-        if not abs(den) > eps * _norm(rr) * ns:
-            return None
-        return rr[:, None] * (rr / den)
-    if kind == "psb":
-        # Powell symmetric Broyden: (rr s^T + s rr^T)/(s^T s) - (rr^T s) s s^T/(s^T s)^2
-        sh = s / (ns * ns)
-        return rr[:, None] * sh + s[:, None] * (rr / (ns * ns)) - float(rr @ s) * (
-            sh[:, None] * sh
-        )
-    den = float(ya @ s)
-    if n_ya is None:
-        n_ya = _norm(ya)
-    if not abs(den) > eps * n_ya * ns:
-        return None
-    cd = ya / den
-    if kind == "dfp":
-        return (
-            rr[:, None] * cd + ya[:, None] * (rr / den) - float(rr @ s) * (cd[:, None] * cd)
-        )
-    dA = ya[:, None] * cd
-    if As.any():
-        sAs = float(s @ As)
-        if not abs(sAs) > eps * _norm(As) * ns:
-            return None
-        dA = dA - As[:, None] * (As / sAs)
-    return dA
+        den = float(rc.dot(uh))
+        if n_rc == 0.0:  # the core already fits the pair: only r_perp is left
+            dS, w = np.zeros_like(M), uh
+        elif tau > 0.0 and not abs(den) >= tau * n_rc:
+            status = UpdateStatus.FALLBACK
+        elif not abs(den) > eps * n_rc:
+            return J, UpdateStatus.DEGENERATE
+        else:
+            dS, w = rc[:, None] * (rc / den), uh
+    else:
+        cu = float(c.dot(uh))
+        if tau > 0.0 and not cu >= tau * n_c:
+            status = UpdateStatus.FALLBACK
+        elif not abs(cu) > eps * n_c:
+            return J, UpdateStatus.DEGENERATE
+        elif kind == "dfp":
+            w = c / cu  # (r_c w^T + w r_c^T) - (r_c^T u) w w^T, one product fewer:
+            dS = rc[:, None] * w + w[:, None] * (rc - float(rc.dot(uh)) * w)
+        else:
+            w = c / cu
+            sSs, n_Su = float(uh.dot(Su)), _norm(Su)
+            if tau > 0.0 and not sSs >= tau * n_Su:
+                status = UpdateStatus.FALLBACK
+            elif n_Su == 0.0:  # S_c u = 0: the term is dropped
+                dS = c[:, None] * w
+            elif not abs(sSs) > eps * n_Su:
+                return J, UpdateStatus.DEGENERATE
+            else:
+                dS = c[:, None] * w - Su[:, None] * (Su / sSs)
+    if dS is None:  # the PSB step of the core
+        dS, w = _sym2(rc, uh) - float(rc.dot(uh)) * (uh[:, None] * uh), uh
+    if step != 1.0:
+        dS, w = step * dS, step * w
+    J_new = J + frame.Q.dot(M + dS)
+    if r_perp is not None:
+        J_new += r_perp[:, None] * w
+    if not _all_finite(J_new):
+        return J, UpdateStatus.NONFINITE
+    return J_new, status
+
+
+def _quasi_newton(kind, J, u, y, step, eps, u_min, Q, full_output, tau):
+    """``sr1`` / ``dfp`` / ``bfgs`` on unchecked input: checks, the guard, one step."""
+    _check_step(step)
+    _check_tau(tau)
+    J, u, y = check_shapes(J, u, y)
+    with np.errstate(all="ignore"):
+        frame = _frame_of(J, Q)
+        pair, status = unit_pair(u, y, u_min)
+        if pair is None:
+            J_new = J
+        else:
+            J_new, status = quasi_newton_step(kind, J, pair, frame, step=step, eps=eps, tau=tau)
+    return (J_new, status) if full_output else J_new
 
 
 def sr1(

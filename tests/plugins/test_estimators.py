@@ -562,46 +562,83 @@ def test_plugin_default_tau_is_textbook_on_well_conditioned_symmetric_data(rule)
     assert n_textbook >= (150 if rule is updates.sr1 else 190)
 
 
+def reference_learned_step(kind, J, A, u, y, eps, tau):
+    """The documented learned-frame step written plainly (no fused products): companion R1,
+    Q = polar(A_new), P_D = Q^T Q, the completed core, the cosine safeguard, and the core
+    update taken from the textbook formulas: ``(J_new, A_new, status)``."""
+    A_new = A + np.outer(y - A @ u, u) / (u @ u)
+    Q = updates.polar(A_new)[0]
+    p, q = J.shape
+    uh, yh = u / np.linalg.norm(u), y / np.linalg.norm(u)
+    P_D = Q.T @ Q
+    C = Q.T @ J
+    S = P_D @ (0.5 * (C + C.T)) @ P_D
+    J_pre = J + Q @ (S - C)
+    sv = np.linalg.svd(S, compute_uv=False)
+    sv = sv[sv > q * np.finfo(float).eps * sv[0]]
+    mu = float(np.exp(np.mean(np.log(sv))))
+    S_c = S + mu * (np.eye(q) - P_D)
+    c = Q.T @ yh + mu * (np.eye(q) - P_D) @ uh
+    r = yh - J_pre @ uh
+    rc, r_perp = Q.T @ r, r - Q @ (Q.T @ r)
+    cos = {"sr1": abs(rc @ uh) / np.linalg.norm(rc), "dfp": c @ uh / np.linalg.norm(c)}
+    cos["bfgs"] = min(cos["dfp"], uh @ S_c @ uh / np.linalg.norm(S_c @ uh))
+    if cos[kind] < tau:
+        kind, status = "psb", UpdateStatus.FALLBACK
+    else:
+        status = UpdateStatus.UPDATED
+    textbook = {"sr1": updates.textbook_sr1, "dfp": updates.textbook_dfp,
+                "bfgs": updates.textbook_bfgs, "psb": updates.textbook_psb}[kind]
+    dS = textbook(S_c, uh, c) - S_c
+    v = uh if kind in ("sr1", "psb") else c
+    return J_pre + Q @ dS + np.outer(r_perp, v) / (v @ uh), A_new, status
+
+
 @pytest.mark.parametrize("cls", [SR1, DFP, BFGS])
-@pytest.mark.parametrize("p,q", [(4, 2), (3, 3), (4, 6), (6, 6), (2, 5), (5, 1)])
-def test_fast_path_equals_the_general_path(cls, p, q):
-    """The plugins' fused learned-frame step equals companion R1 + polar frame + the general
-    rule (``_qn_body``) to rounding, status included, along 8-step trajectories."""
-    est = cls()
-    c = est.cfg
-    n_fast = 0
+@pytest.mark.parametrize("p,q", [(4, 2), (3, 3), (4, 6), (6, 6), (2, 5), (5, 1), (6, 4)])
+def test_plugin_step_equals_the_documented_formulas(cls, p, q):
+    """The plugins' fused step (``updates.quasi_newton_step``: companion R1, polar frame,
+    symmetric core) equals the formulas written plainly, status included, along 8-step
+    trajectories; the default tau gives both textbook and PSB steps."""
+    c = cls().cfg
+    seen = set()
     for d in range(25):
         rng = np.random.default_rng([p, q, d])
         J_true = rng.normal(size=(p, q))
-        J, A = J_true + 0.3 * rng.normal(size=(p, q)), J_true + 0.3 * rng.normal(size=(p, q))
+        est = cls()
+        est.reset(J_true + 0.3 * rng.normal(size=(p, q)))
+        J, A = est.J, est.A_.copy()
         for _ in range(8):
             x = rng.normal(size=q)
             u = 1e-2 * x / np.linalg.norm(x)
             y = J_true @ u + 1e-4 * rng.normal(size=p)
-            fast = updates._learned_fast(cls._kind, J, A, u, y, c.eps, c.u_min, c.tau)
-            A2, _ = updates._r1(A, u, y, 1.0, c.u_min)
-            Q, k = updates._polar_Qk(A2)
-            J2, status = updates._qn_body(cls._kind, J, u, y, 1.0, c.eps, c.u_min, Q, c.tau, k)
-            if fast is not None:
-                n_fast += 1
-                assert fast[2] is status
-                np.testing.assert_allclose(fast[0], J2, rtol=0, atol=1e-12 * np.abs(J2).max())
-                np.testing.assert_allclose(fast[1], A2, rtol=0, atol=1e-12 * np.abs(A2).max())
-            J, A = J2, A2
-    assert n_fast >= 190
+            J_ref, A_ref, status = reference_learned_step(cls._kind, J, A, u, y, c.eps, c.tau)
+            J_new = est.update(u, y)
+            assert est.last_status is status
+            seen.add(status)
+            np.testing.assert_allclose(J_new, J_ref, rtol=0, atol=1e-11 * np.abs(J_ref).max())
+            np.testing.assert_allclose(est.A_, A_ref, rtol=0, atol=1e-12 * np.abs(A_ref).max())
+            J, A = J_new, est.A_.copy()
+    assert UpdateStatus.UPDATED in seen
 
 
-def test_fast_path_declines_unusual_data_and_the_plugin_still_updates():
-    """Tiny, huge, exact or non-finite data: the fast path returns None and the plugin's
-    general path gives the documented status."""
+def test_plugins_give_the_documented_status_on_unusual_data():
+    """Tiny, zero, exact or non-finite data: J (and the companion) unchanged, with the
+    documented status; the next ordinary step updates."""
     J = np.arange(8.0).reshape(4, 2) / 8.0
-    for u, y in [(np.zeros(2), np.ones(4)), (np.full(2, 1e-300), np.ones(4)),
-                 (np.ones(2), J @ np.ones(2)), (np.ones(2), np.full(4, np.inf))]:
-        assert updates._learned_fast("bfgs", J, J, u, y, 1e-8, 1e-12, 0.8) is None
-    est = BFGS()
-    est.reset(J)
-    est.update(np.ones(2), J @ np.ones(2))
-    assert est.last_status is UpdateStatus.EXACT
+    for cls in (R1, SR1, DFP, BFGS):
+        for u, y, status in [(np.zeros(2), np.ones(4), UpdateStatus.SMALL_U),
+                             (np.full(2, 1e-300), np.ones(4), UpdateStatus.SMALL_U),
+                             (np.zeros(2), np.full(4, np.inf), UpdateStatus.NONFINITE),
+                             (np.ones(2), np.full(4, np.inf), UpdateStatus.NONFINITE),
+                             (np.ones(2), J @ np.ones(2), UpdateStatus.EXACT)]:
+            est = cls()
+            est.reset(J)
+            est.update(u, y)
+            assert est.last_status is status, (cls.__name__, u, y)
+            np.testing.assert_allclose(est.J, J, rtol=0, atol=1e-15)
+        est.update(np.array([1e-2, 0.0]), np.ones(4))
+        assert est.last_status in (UpdateStatus.UPDATED, UpdateStatus.FALLBACK)
 
 
 def test_paper_pinv_equals_numpy_pinv():
