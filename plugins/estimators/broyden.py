@@ -93,8 +93,7 @@ class _QuasiNewton(EstimatorBase):
     _finite_steps = True
 
     Config = QuasiNewtonConfig
-    _rule = staticmethod(updates.sr1)
-    _kind = "sr1"
+    _kind = "sr1"  # the rule of ``updates.quasi_newton_step``
 
     def _reset_state(self, J0: np.ndarray) -> None:
         p, q = J0.shape
@@ -138,7 +137,6 @@ class SR1(_QuasiNewton):
 
     Config = SR1Config
 
-    _rule = staticmethod(updates.sr1)
     _kind = "sr1"
 
 
@@ -147,7 +145,6 @@ class DFP(_QuasiNewton):
 
     Config = RankTwoConfig
 
-    _rule = staticmethod(updates.dfp)
     _kind = "dfp"
 
 
@@ -156,7 +153,6 @@ class BFGS(_QuasiNewton):
 
     Config = RankTwoConfig
 
-    _rule = staticmethod(updates.bfgs)
     _kind = "bfgs"
 
 

@@ -10,7 +10,8 @@ R1 (Broyden's "good" update) is defined for any ``p x q``. The textbook SR1, DFP
 formulas update a *square, self-adjoint* matrix ``B`` with ``B s = y``: they use ``y`` and
 ``r`` both as range vectors and as domain covectors (``r y^T``, ``y^T s``), which needs an
 identification of the range ``R^p`` with the domain ``R^q``. The paper prints them for
-``p = 4, q = 2 / 6``, where they are not well-typed (NOTES.md).
+``p = 4, q = 2 / 6``, where they are not well-typed (``r y^T`` is p x p where a p x q
+change is needed, and ``y^T s`` pairs a p-vector with a q-vector).
 
 rodexp makes the identification explicit with a *frame* ``Q: (p, q)``, a partial isometry
 (``Q Q^T Q = Q``). Every J has a polar decomposition ``J = Q S`` (``Q = U_k V_k^T``,
@@ -127,7 +128,24 @@ Paper-literal forms
 ``r1_paper``, ``sr1_paper``, ``dfp_paper``, ``bfgs_paper`` are the printed eq. 4-7 with each
 matrix division written as ``pinv`` of the outer product, as in the authors' MATLAB code.
 Since ``pinv(a b^T) = b a^T / (|a|^2 |b|^2)``, SR1 and BFGS written that way equal R1, and DFP
-does not satisfy the secant condition (NOTES.md; the tests show both).
+does not satisfy the secant condition (the tests show both).
+
+How a step is computed
+----------------------
+An estimator plugin's ``update()`` calls its ``_step()`` (``broyden.py``), which calls:
+
+* ``unit_pair(u, y, u_min)``: the one guard (non-finite data, tiny moves) and the scaled
+  pair ``(u/|u|, y/|u|)``;
+* ``r1_step(J, pair, step)``: R1 (also the companion estimate of the learned frame);
+* the frame: ``polar_frame(A)`` (one LAPACK call, gesdd) or ``identity_frame(n)``;
+* ``quasi_newton_step(kind, J, pair, frame, ...)``: SR1 / DFP / BFGS, where each method's
+  formula is written out; the numerical kernels are ``_core`` (the symmetric core and the
+  data seen in the domain, in fused products) and ``_typical_gain`` (``mu``, one LAPACK call,
+  syevd).
+
+The public rules ``r1``, ``sr1``, ``dfp``, ``bfgs`` check their input and call the same
+functions. Products are written ``a.dot(b)``: the same BLAS call as ``a @ b`` (the same
+numbers) with less per-call overhead on these tiny arrays.
 """
 
 from __future__ import annotations
@@ -380,13 +398,11 @@ def _frame_of(J: np.ndarray, Q: np.ndarray | None) -> Frame:
 def _typical_gain(Sk: np.ndarray, q: int) -> float:
     """``mu``: the geometric mean of the singular values of the symmetric core ``S = V Sk V^T``
     above ``q eps sigma_max`` (the |eigenvalues| of the symmetric Sk (k, k), one LAPACK call,
-    syevd); 1 if S = 0, inf if S is not finite."""
-    if not _all_finite(Sk):
-        return _INF
+    syevd); 1 if S = 0, inf if S is not finite (or the eigensolver fails)."""
     w, _, info = _lapack.dsyevd(Sk, compute_v=0)
-    if info != 0:
-        w = np.linalg.eigvalsh(Sk)
-    sv = sorted((abs(x) for x in w.tolist()), reverse=True)
+    sv = sorted(map(abs, w.tolist()), reverse=True)
+    if info != 0 or not math.isfinite(sum(sv)):  # not finite (NaN propagates), or no solution
+        return _INF
     if not sv or not sv[0] > 0.0:
         return 1.0
     tol = q * _EPS_MACH * sv[0]
@@ -396,8 +412,9 @@ def _typical_gain(Sk: np.ndarray, q: int) -> float:
 
 def _core(J: np.ndarray, frame: Frame, uh: np.ndarray, yh: np.ndarray) -> tuple:
     """The symmetric core of J (p, q) in ``frame`` and the data seen in the domain (module
-    docstring), in fused products: ``(M, c, Su, rc, r_perp, mu)`` with ``M = S_c - Q^T J``
-    (q, q) (so that ``J_pre = J + Q M``), ``c`` (q,), ``Su = S_c u`` (q,),
+    docstring), in fused products: ``(M, c, Su, rc, r_perp, mu)`` with ``M = S - Q^T J``
+    (q, q) (``J_pre = J + Q M``; Q kills the completion of ``S_c``), ``c`` (q,),
+    ``Su = S_c u`` (q,),
     ``rc = Q^T r = c - S_c u`` (q,), ``r_perp = (I - Q Q^T) r`` (p,) (None when
     ``Q Q^T = I``: k = p < q) and ``mu`` the completion weight.
     With ``C = Q^T J`` and ``g = y - J u`` (the residual of J)::
@@ -425,11 +442,11 @@ def _core(J: np.ndarray, frame: Frame, uh: np.ndarray, yh: np.ndarray) -> tuple:
     Sk = Vt.dot(0.5 * (C + C.T)).dot(V)
     mu = _typical_gain(Sk, q)
     S = V.dot(Sk.dot(Vt))
-    mu_u_perp = mu * (uh - V.dot(Vt.dot(uh)))
+    mu_u_perp = mu * (uh - V.dot(Vt.dot(uh)))  # mu (I - P_D) u
     Su = S.dot(uh)
     rc = c - Su  # the completion cancels: c_completed - S_c u = Q^T y - S u
-    S_c = S + mu * (_eye(q) - V.dot(Vt))
-    return S_c - C, c + mu_u_perp, Su + mu_u_perp, rc, r_perp, mu
+    # Q kills the completion (Q (I - P_D) = 0): J_pre = J + Q (S - C)
+    return S - C, c + mu_u_perp, Su + mu_u_perp, rc, r_perp, mu
 
 
 def _sym2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -544,8 +561,8 @@ def quasi_newton_step(
         elif not abs(cu) > eps * n_c:
             return J, UpdateStatus.DEGENERATE
         elif kind == "dfp":
-            w = c / cu  # (r_c w^T + w r_c^T) - (r_c^T u) w w^T, one product fewer:
-            dS = rc[:, None] * w + w[:, None] * (rc - float(rc.dot(uh)) * w)
+            w = c / cu
+            dS = rc[:, None] * w + c[:, None] * (rc / cu) - float(rc.dot(uh)) * (w[:, None] * w)
         else:
             w = c / cu
             sSs, n_Su = float(uh.dot(Su)), _norm(Su)

@@ -16,6 +16,11 @@
    its stretch limit (:func:`bench_constraints`), as ``<name>_limits``. Summary:
    ``update_us_max_median`` (the largest median over estimators and shapes) and
    ``command_us_max_median``.
+   The control step (issue 17's figure): for every estimator and shape, one
+   ``update(u, y)`` followed by ``step_controller.command(s, s*, J)`` (with the limits of
+   :func:`bench_constraints` when the controller keeps limits, as the servo loop passes
+   them), timed together: ``step_us_<name>_<p>x<q>``, ``step_us_p90_<name>_<p>x<q>`` and
+   ``step_us_max_median``.
 2. Recovery (``recovery: true``). For every estimator and every shape of
    ``recovery_shapes`` (4 x 2, 3 x 3, 4 x 6, 6 x 6): the contract suite's recovery rule
    (:func:`rodexp.plugins.estimators.benchmark.recovery_errors`, ``recovery_draws`` draws
@@ -56,7 +61,9 @@ class BenchLoopConfig:
     (after ``warmup`` untimed ones), n_commands likewise for controllers;
     recovery: also run the recovery rule at ``recovery_shapes`` with ``recovery_draws``
     draws and tolerance ``recovery_tol``; variants: extra named configurations
-    ``{label: {name: <plugin>, <param>: <value>, ...}}``; seed: None = the run's seed."""
+    ``{label: {name: <plugin>, <param>: <value>, ...}}``; step_controller: the controller
+    of the control-step figure (update + command; empty: not timed); seed: None = the
+    run's seed."""
 
     estimators: list[str] = field(default_factory=list)
     controllers: list[str] = field(default_factory=list)
@@ -71,6 +78,7 @@ class BenchLoopConfig:
     recovery_draws: int = 40
     recovery_tol: float = 1e-2
     variants: dict[str, dict[str, Any]] = field(default_factory=dict)
+    step_controller: str = "mpc"
     seed: int | None = None
 
     def validate(self) -> None:
@@ -91,6 +99,10 @@ class BenchLoopConfig:
                     hint = f" (did you mean {close[0]!r}?)" if close else ""
                     raise ValueError(f"{kind}s: unknown {kind} {n!r}{hint}; registered: "
                                      f"{', '.join(known)}")
+        known = registry.available("controller")
+        if self.step_controller and self.step_controller not in known:
+            raise ValueError(f"step_controller: unknown controller {self.step_controller!r}; "
+                             f"registered: {', '.join(known)} (or empty: not timed)")
         for label, spec in self.variants.items():
             if "name" not in spec:
                 raise ValueError(f"variants.{label}: needs a 'name' (the plugin to configure)")
@@ -148,6 +160,36 @@ def _command_times_us(ctrl: Any, p: int, q: int, n: int, warmup: int, seed: int,
     return out
 
 
+def _step_times_us(make_est: Any, ctrl: Any, p: int, q: int, n: int, warmup: int,
+                   seed: int) -> np.ndarray:
+    """Wall time (us) of one control step, ``J = est.update(u, y)`` then
+    ``ctrl.command(s, s*, J)``, on the stream of 1 cm moves of ``update_times_us``; with
+    the limits of :func:`bench_constraints` when the controller keeps limits: (n,)."""
+    import time
+
+    rng = np.random.default_rng([seed, p, q])
+    J_true = rng.normal(size=(p, q))
+    X = rng.normal(size=(n + warmup, q))
+    U = 0.01 * X / np.linalg.norm(X, axis=1, keepdims=True)
+    Y = U @ J_true.T + 1e-6 * rng.normal(size=(n + warmup, p))
+    S = 0.1 * rng.normal(size=(n + warmup, p))
+    s_star = 0.1 * rng.normal(size=p)
+    kw = ({"constraints": bench_constraints(q, rng)}
+          if getattr(ctrl, "accepts_constraints", False) else {})
+    est = make_est()
+    est.reset(J_true + 0.3 * rng.normal(size=(p, q)))
+    out = np.empty(n)
+    clock = time.perf_counter
+    for i in range(n + warmup):
+        t0 = clock()
+        J = est.update(U[i], Y[i])
+        ctrl.command(S[i], s_star, J, **kw)
+        dt = clock() - t0
+        if i >= warmup:
+            out[i - warmup] = dt * 1e6
+    return out
+
+
 class BenchLoopTask(Plugin):
     """Cost of one estimator update and one controller command per shape (module docstring)."""
 
@@ -197,13 +239,25 @@ class BenchLoopTask(Plugin):
                     rows.append({"kind": "controller", "label": f"{label}_limits", "p": p,
                                  "q": q, "median_us": float(np.median(t)),
                                  "p90_us": float(np.percentile(t, 90))})
-        for r in rows:
-            tag = "update_us" if r["kind"] == "estimator" else "command_us"
+        steps: list[dict[str, Any]] = []
+        if c.step_controller:
+            ctrl = registry.create("controller", c.step_controller)
+            for label, (name, params) in ests.items():
+                for p, q in c.shapes:
+                    make = functools.partial(registry.create, "estimator", name, **params)
+                    t = _step_times_us(make, ctrl, p, q, c.n_updates, c.warmup, seed)
+                    steps.append({"kind": "step", "label": label, "p": p, "q": q,
+                                  "median_us": float(np.median(t)),
+                                  "p90_us": float(np.percentile(t, 90))})
+        for r in rows + steps:
+            tag = {"estimator": "update_us", "controller": "command_us", "step": "step_us"}[
+                r["kind"]]
             shape = f"{r['p']}x{r['q']}"
             metrics[f"{tag}_{r['label']}_{shape}"] = r["median_us"]
             metrics[f"{tag}_p90_{r['label']}_{shape}"] = r["p90_us"]
-        for kind, tag in (("estimator", "update_us"), ("controller", "command_us")):
-            med = [r["median_us"] for r in rows if r["kind"] == kind]
+        for kind, tag in (("estimator", "update_us"), ("controller", "command_us"),
+                          ("step", "step_us")):
+            med = [r["median_us"] for r in rows + steps if r["kind"] == kind]
             if med:
                 metrics[f"{tag}_max_median"] = float(max(med))
 
@@ -223,21 +277,26 @@ class BenchLoopTask(Plugin):
             metrics["load_avg_1min"] = float(os.getloadavg()[0])
         except OSError:
             pass
-        ctx.log_dict({"seed": seed, "cost": rows, "recovery": recovery,
+        ctx.log_dict({"seed": seed, "cost": rows, "control_step": steps,
+                      "step_controller": c.step_controller, "recovery": recovery,
                       "skipped_estimators": skipped, "summary": metrics}, "bench_loop.json")
-        ctx.log_text(self._markdown(rows, recovery, skipped, c.recovery_tol), "bench_loop.md")
+        ctx.log_text(self._markdown(rows + steps, recovery, skipped, c.recovery_tol,
+                                    c.step_controller), "bench_loop.md")
         return metrics
 
     @staticmethod
-    def _markdown(rows: list[dict], recovery: list[dict], skipped: list[str], tol: float) -> str:
+    def _markdown(rows: list[dict], recovery: list[dict], skipped: list[str], tol: float,
+                  step_controller: str = "") -> str:
         out = ["# bench_loop", ""]
-        for kind, what in (("estimator", "update"), ("controller", "command")):
+        for kind, what in (("estimator", "update"), ("controller", "command"),
+                           ("step", f"control step (update + {step_controller} command)")):
             sel = [r for r in rows if r["kind"] == kind]
             if not sel:
                 continue
             shapes = list(dict.fromkeys(f"{r['p']}x{r['q']}" for r in sel))
-            out += [f"## {kind}: one {what}, median / p90 (us)", "",
-                    "| " + kind + " | " + " | ".join(shapes) + " |",
+            title = "estimator" if kind == "step" else kind
+            out += [f"## {title}: one {what}, median / p90 (us)", "",
+                    "| " + title + " | " + " | ".join(shapes) + " |",
                     "|---|" + "---|" * len(shapes)]
             for label in dict.fromkeys(r["label"] for r in sel):
                 cells = {f"{r['p']}x{r['q']}": f"{r['median_us']:.1f} / {r['p90_us']:.1f}"

@@ -40,6 +40,11 @@ def test_bench_loop_logs_every_estimator_and_controller_per_shape(tmp_path):
         assert m[f"recovery_pass_{name}_6x6"] in (0.0, 1 / 3, 2 / 3, 1.0)
     for name in registry.available("controller"):
         assert m[f"command_us_{name}_4x6"] > 0
+    for name in ests:  # the control step: update + the MPC's command (with limits)
+        for shape in ("4x2", "6x6", "4x6"):
+            assert 0 < m[f"step_us_{name}_{shape}"] <= m[f"step_us_p90_{name}_{shape}"]
+    assert m["step_us_max_median"] == max(v for k, v in m.items() if k.startswith(
+        "step_us_") and "_p90_" not in k and k != "step_us_max_median")
     assert "update_us_oracle_4x2" not in m  # needs a backend: listed as not timed
     assert m["update_us_max_median"] == max(v for k, v in m.items() if k.startswith(
         "update_us_") and "_p90_" not in k and k != "update_us_max_median")
@@ -53,10 +58,18 @@ def test_bench_loop_writes_its_tables(tmp_path):
     detail = json.loads(ctx.files["bench_loop.json"])
     # the QP MPC keeps limits, so it is timed also with the dual-arm-like limits
     assert {r["label"] for r in detail["cost"]} == {"r1", "mpc", "mpc_limits"}
+    assert {(r["label"], r["p"], r["q"]) for r in detail["control_step"]} == {
+        ("r1", 4, 2), ("r1", 6, 6), ("r1", 4, 6)}
+    assert detail["step_controller"] == "mpc"
     assert detail["skipped_estimators"] == [] and detail["recovery"] == []
     md = ctx.files["bench_loop.md"]
     assert "| r1 |" in md and "| mpc |" in md and "| mpc_limits |" in md
-    assert "recovery" not in md
+    assert "recovery" not in md and "control step (update + mpc command)" in md
+    ctx = FakeCtx(tmp_path)
+    m = registry.create("task", "bench_loop", estimators=["r1"], controllers=["mpc"],
+                        n_updates=10, n_commands=10, warmup=0, recovery=False,
+                        step_controller="").run(ctx)
+    assert not any(k.startswith("step_us") for k in m)
 
 
 def test_bench_loop_config_errors_name_the_problem():
@@ -66,6 +79,8 @@ def test_bench_loop_config_errors_name_the_problem():
         registry.create("task", "bench_loop", variants={"x": {"name": "nope"}})
     with pytest.raises(ValueError, match="unknown estimator 'bfsg' \\(did you mean 'bfgs'"):
         registry.create("task", "bench_loop", estimators=["bfsg"])
+    with pytest.raises(ValueError, match="step_controller: unknown controller 'mcp'"):
+        registry.create("task", "bench_loop", step_controller="mcp")
 
 
 # ----------------------------------------------------------------------------- ranking
