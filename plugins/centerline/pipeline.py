@@ -42,7 +42,9 @@ Diagnostics of the last call are in ``last_info_``: ``n_mask_pixels``, ``ms`` (w
 ``min_loop_px`` pixels in the rod mask: each closed loop of a self-crossing rod encloses
 one), ``n_crossings`` (self-crossings of the output chain: a path through a loop crosses
 itself once per loop), ``self_crossing`` (either of the two), the route's
-``crossings_resolved``, ``gaps_bridged``, ``gap_px`` and ``route_dropped_px``,
+``crossings_resolved``, ``gaps_bridged`` (a splice's two bridges included), ``gap_px``,
+``pieces_spliced`` (pieces spliced into the route: loops whose crossing is hidden) and
+``route_dropped_px``,
 ``interpolated`` ((N,) bool: output points off the rod mask, i.e. on a bridged gap),
 ``plausibility`` (the measured values) and ``implausible`` (the reason, when rejected),
 plus extractor-specific keys. ``warnings_`` counts calls that saw a self-crossing rod.
@@ -346,9 +348,15 @@ class BaseExtractor(Plugin):
         pts = np.round((rt.points - off + 0.5) / fd * 4).astype(np.int32).reshape(-1, 1, 2)
         cv2.polylines(band, [pts], False, 1, max(1, int(round((rt.width + 4) / fd))),
                       cv2.LINE_8, 2)
-        g = np.floor((prep.pixels - off + 0.5) / fd).astype(int)
-        keep = band[g[:, 1], g[:, 0]] > 0
-        rt.pixels = prep.pixels[keep] if keep.any() else prep.pixels
+        # a pixel p lies in band cell floor(p / fd): the band at full size (nearest) AND the
+        # mask, read in raster order -- the same pixels, in the same order, as looking up
+        # every mask pixel's cell, at a fraction of the cost
+        if fd > 1:
+            band = cv2.resize(band, (band.shape[1] * fd, band.shape[0] * fd),
+                              interpolation=cv2.INTER_NEAREST)
+        sel = cv2.findNonZero(cv2.bitwise_and(m8, band[:h, :w]))
+        rt.pixels = (sel.reshape(-1, 2).astype(float) + off if sel is not None
+                     else prep.pixels)
         return rt
 
     def _curve_by_pieces(self, prep: Prepared, info: dict, reference_px) -> np.ndarray:

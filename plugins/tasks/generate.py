@@ -21,13 +21,18 @@ seed (the same targets, increments and equilibria, to solver tolerance), but 64 
 625 shapes are a different *sample* than one walk of 40,000 shapes: every walk starts at the
 start pose, so shapes near it are more frequent, and the workspace is covered by 64
 independent chains instead of one. ``walks=1`` gives the single walk, solved one shape at a
-time, bit for bit the datasets of earlier versions (the default before batching). What was
-used is in the metadata (``task_config.walks``, ``motion``), beside the checksum.
+time (the default before batching); in mode ``targets`` it is the loop's
+:func:`rodexp.loop.random_target_motion` (equal increments ``delta / n``), the motion feature
+fitting uses too. Datasets of rodexp <= 0.1 took each increment to the waypoint
+``r + (i / n) delta`` instead: the same targets and poses to rounding (at most 1e-15 m in R,
+3e-14 m in C over 400 shapes), not the same bits, so their checksums differ. What was used
+is in the metadata (``task_config.walks``, ``motion``), beside the checksum.
 
 The arrays ``C`` (M, N, 2), ``R`` (M, q) and ``ends`` (M, 2, 3) are saved as
 ``<run_dir>/<filename>.npz`` with a ``.json`` metadata file (format version, config, seed, code
 version, SHA-256 of the arrays, layout, rod parameters) and logged as artifacts. Read them
-back with :func:`rodexp.plugins.backends.sim.dataset.load_dataset` (re-exported here).
+back with :func:`rodexp.data.load_dataset` (re-exported here). :func:`generated_dataset`
+makes such a dataset in-process and caches it (``train_features`` without a dataset).
 """
 
 from __future__ import annotations
@@ -41,10 +46,28 @@ from typing import Any
 
 import numpy as np
 
-from rodexp.interfaces import InfeasibleCommandError, Plugin, RodexpError
-from rodexp.plugins.backends.sim.dataset import load_dataset, save_dataset
+from rodexp.data import (
+    cache_lock,
+    config_key,
+    load_dataset,
+    plain_cfg,
+    publish,
+    save_dataset,
+    staging_dir,
+)
+from rodexp.interfaces import (
+    InfeasibleCommandError,
+    KnownRodLength,
+    Plugin,
+    RodexpError,
+    SamplingBackend,
+    SimulatorTruth,
+    angular_mask,
+)
+from rodexp.loop import random_target_motion
 
-__all__ = ["GenerateTask", "load_dataset", "generate_shapes", "generate_shapes_batched"]
+__all__ = ["GenerateTask", "load_dataset", "generate_shapes", "generate_shapes_batched",
+           "GenerateSettings", "generated_dataset"]
 
 
 @dataclass
@@ -118,33 +141,21 @@ def generate_shapes(
             f"{type(backend).__name__} returned none (a camera backend: collect a dataset "
             "with rodexp.plugins.backends.ur5.procedures.collect_dataset)")
     q = backend.q
-    is_ang = np.asarray(backend.dof_is_angular, dtype=bool)
-    limits = np.where(is_ang, step_rad, step_m)
+    limits = np.where(angular_mask(backend), step_rad, step_m)
     N = np.asarray(obs.centerline).shape[0]
     C = np.empty((n_samples, N, 2))
     R = np.empty((n_samples, q))
     E = np.empty((n_samples, 2, 3))
-    has_ends = hasattr(backend, "ends_from_r")
+    has_ends = isinstance(backend, SimulatorTruth)
     snaps = 0
     stuck = 0
-    r = np.asarray(obs.r, dtype=float)
     k = 0
     bar = tqdm(total=n_samples, desc="generate", unit="shape", disable=not progress,
                mininterval=0.5)
-    target = r
-    n_sub, i_sub, delta = 0, 0, np.zeros(q)
+    motion = random_target_motion(backend, obs, rng, limits) if mode == "targets" else None
     while k < n_samples:
-        if mode == "targets":
-            if i_sub >= n_sub:
-                target = np.asarray(backend.sample_r(rng), dtype=float)
-                delta = target - r
-                n_sub = max(1, int(np.ceil(float(np.max(np.abs(delta) / limits)))))
-                i_sub = 0
-            i_sub += 1
-            waypoint = target if i_sub == n_sub else r + (i_sub / n_sub) * delta
-            obs = backend.apply(waypoint - np.asarray(obs.r, dtype=float))
-            if i_sub == n_sub:
-                r = np.asarray(obs.r, dtype=float)
+        if motion is not None:
+            obs = next(motion)
         else:
             for _ in range(20):
                 try:
@@ -174,7 +185,7 @@ class GenerateTask(Plugin):
         seed = cfg.seed if cfg.seed is not None else int(getattr(ctx, "seed", 0) or 0)
         check_backend(getattr(ctx, "cfg", None) or {})
         backend = ctx.create("backend")
-        if not hasattr(backend, "sample_r"):
+        if not isinstance(backend, SamplingBackend):
             raise GenerateError(
                 f"task 'generate' needs a backend with sample_r (the simulator), got "
                 f"{type(backend).__name__}"
@@ -200,7 +211,7 @@ class GenerateTask(Plugin):
             "seed": seed,
             "code_version": _code_version(),
             "dof_names": list(getattr(backend, "dof_names", [])),
-            "dof_is_angular": [bool(b) for b in getattr(backend, "dof_is_angular", [])],
+            "dof_is_angular": [bool(b) for b in angular_mask(backend)],
             "layout": getattr(backend.cfg, "layout", None),
             "rod": _backend_params(backend),
             "generate_s": gen_s,
@@ -248,7 +259,7 @@ def _backend_params(backend: Any) -> dict:
     out = {}
     if cfg is not None and dataclasses.is_dataclass(cfg):
         out = dataclasses.asdict(cfg)
-    out["rod_length_m"] = getattr(backend, "rod_length_m", None)
+    out["rod_length_m"] = backend.rod_length_m if isinstance(backend, KnownRodLength) else None
     out["n_points"] = getattr(backend, "n_points", None)
     return out
 
@@ -410,3 +421,69 @@ def generate_shapes_batched(
     if return_state:
         return C, R, E, stats, TH, MU
     return C, R, E, stats
+
+
+# -- datasets generated in-process, cached ----------------------------------------------------
+
+
+@dataclass
+class GenerateSettings:
+    """A dataset made in-process like the ``generate`` task: ``n_samples`` shapes, ``mode``
+    targets | walk, increments ``step_m`` / ``step_rad``, ``seed`` (the single walk,
+    :func:`generate_shapes`)."""
+
+    n_samples: int = 10000
+    mode: str = "targets"
+    step_m: float = 0.01
+    step_rad: float = 0.05
+    seed: int = 0
+
+
+def dataset_key(backend_cfg: Any, gen: GenerateSettings) -> str:
+    """Hash of the backend config and the generation settings (the dataset cache key)."""
+    return config_key({"version": 1, "backend": plain_cfg(backend_cfg),
+                       **dataclasses.asdict(gen)})
+
+
+def generated_dataset(ctx: Any, gen: GenerateSettings) -> tuple[Path, str, bool]:
+    """The ``.npz`` of the dataset ``gen`` on this run's backend, from the cache
+    ``<cache_dir>/datasets/<key>/dataset.npz`` or generated now (with
+    :func:`generate_shapes`) and cached (used by ``train_features`` when no dataset is named).
+
+    Parallel jobs asking for the same key wait on a file lock
+    (:func:`rodexp.data.cache_lock`) while one generates; the files are written into a
+    temporary folder renamed into place. Returns ``(npz path, key, generated now)``; load it
+    with ``load_dataset`` (which verifies the checksum)."""
+    key = dataset_key(ctx.cfg.backend, gen)
+    root = Path(ctx.cache_dir) / "datasets"
+    dest = root / key
+    npz = dest / "dataset.npz"
+    if npz.exists():
+        return npz, key, False
+    root.mkdir(parents=True, exist_ok=True)
+    with cache_lock(root / f".{key}.lock"):
+        if npz.exists():  # made by a parallel job while we waited
+            return npz, key, False
+        backend = ctx.create("backend")
+        t0 = time.perf_counter()
+        try:
+            C, R, E, stats = generate_shapes(
+                backend, gen.n_samples, np.random.default_rng(gen.seed), gen.mode, gen.step_m,
+                gen.step_rad, progress=False,
+            )
+        finally:
+            backend.close()
+        meta = {
+            "task": "train_features (in-process generate)",
+            "task_config": dataclasses.asdict(gen),
+            "seed": gen.seed,
+            "backend": plain_cfg(ctx.cfg.backend),
+            "cache_key": key,
+            "generate_s": time.perf_counter() - t0,
+            "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            **stats,
+        }
+        tmp = staging_dir(dest)
+        save_dataset(tmp / "dataset", C, R, E, meta)
+        publish(tmp, dest)
+    return npz, key, True
