@@ -1,4 +1,7 @@
-name: r1
-step: 1.0
-eps: 1.0e-08
-u_min: 1.0e-12
+# Broyden's rank-one update (the paper's R1 with safeguards):
+# rodexp/plugins/estimators/broyden.py
+# Defaults: SecantConfig (rodexp.plugins.estimators.broyden), the one source;
+# `rodexp estimator=r1 --cfg job` prints the composed values.
+defaults:
+  - /schema/estimator/r1@_here_
+  - _self_

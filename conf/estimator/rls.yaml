@@ -1,6 +1,6 @@
-name: rls
-forgetting: 0.99
-delta: 1.0e+06
-p_min: 0.0
-p_max: 1.0e+09
-u_min: 1.0e-12
+# Recursive least squares with forgetting: rodexp/plugins/estimators/rls.py
+# Defaults: Config (rodexp.plugins.estimators.rls), the one source;
+# `rodexp estimator=rls --cfg job` prints the composed values.
+defaults:
+  - /schema/estimator/rls@_here_
+  - _self_

@@ -57,7 +57,8 @@ from typing import Any
 
 import numpy as np
 
-from rodexp.interfaces import Plugin
+from rodexp.data import json_default
+from rodexp.interfaces import MovingBackend, Plugin, SamplingBackend
 from rodexp.plugins.features.landscape import LandscapeConfig
 
 
@@ -229,7 +230,8 @@ class TrainFeaturesTask(Plugin):
             "training": budget or None,
             "run_id": ctx.run_id,
         }
-        (model_dir / artifacts.MODEL_META).write_text(json.dumps(meta, indent=2, default=str))
+        meta_text = json.dumps(meta, indent=2, default=json_default)
+        (model_dir / artifacts.MODEL_META).write_text(meta_text)
         ctx.log_artifact(model_dir, artifacts.MODEL_DIR)
         if tc.plots:
             self._plots(ctx, features, C_test, history, tc.n_plot)
@@ -440,7 +442,7 @@ def _landscape_unavailable(ctx: Any, dinfo: dict, dmeta: dict) -> str:
     cls = registry.get_class("backend", name)
     if getattr(cls, "observes_images", False) or b.get("observation", "centerline") == "image":
         return "the backend observes images (paths need the model's centerlines)"
-    if not (hasattr(cls, "move_to") and hasattr(cls, "sample_r")):
+    if not (issubclass(cls, MovingBackend) and issubclass(cls, SamplingBackend)):
         return f"backend {name!r} cannot move along paths (no move_to / sample_r)"
     if dinfo.get("source") != "generated":
         rod = dmeta.get("rod") or dmeta.get("backend") or {}

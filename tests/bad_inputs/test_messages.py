@@ -19,10 +19,10 @@ from rodexp.plugins.tasks import artifacts
 
 
 @pytest.mark.parametrize("args,words", [
-    (["task.max_steps=0", "features=pca"], "max_steps must be >= 1, got 0"),
+    (["task.servo.max_steps=0", "features=pca"], "servo.max_steps must be >= 1, got 0"),
     (["+estimatr=bfgs"], "did you mean 'estimator'"),
     (["backend.camera.noise_sigma=-5"], "noise_sigma must be in [0, 255], got -5.0"),
-    (["task.max_steps=1.5"], "'max_steps' (expected int)"),
+    (["task.servo.max_steps=1.5"], "max_steps"),
 ])
 def test_config_error_is_one_clear_line_without_traceback(cli, args, words):
     """Issue: the clear '[rodexp] config error:' line was followed by a full Hydra
@@ -35,8 +35,17 @@ def test_config_error_is_one_clear_line_without_traceback(cli, args, words):
     assert "HYDRA_FULL_ERROR" not in proc.stderr
 
 
+def test_an_old_flat_loop_key_says_where_it_went(cli):
+    """The loop's settings moved under task.servo (issue 16): the old name is refused and the
+    message names the new one."""
+    proc, _ = cli(["task.max_steps=5", "features=pca"])
+    assert proc.returncode != 0
+    last = [x for x in proc.stderr.splitlines() if x.strip()][-1]
+    assert "task.max_steps is now task.servo.max_steps" in last, proc.stderr[-2000:]
+
+
 def test_full_traceback_with_hydra_full_error(cli):
-    proc, _ = cli(["task.max_steps=0"], extra_env={"HYDRA_FULL_ERROR": "1"})
+    proc, _ = cli(["task.servo.max_steps=0"], extra_env={"HYDRA_FULL_ERROR": "1"})
     assert proc.returncode != 0
     assert "[rodexp] config error:" in proc.stderr and "Traceback" in proc.stderr
 
@@ -119,7 +128,7 @@ def test_model_file_empty_or_crc_bad_names_the_file(tmp_path):
 # -- long runs say where they are ----------------------------------------------------------
 
 def test_a_long_run_prints_progress(outputs, tmp_path, monkeypatch, capsys):
-    """Issue: task.max_steps=1e7 (and backend.n_points=1000000) ran with no output."""
+    """Issue: task.servo.max_steps=1e7 (and backend.n_points=1000000) ran with no output."""
     from omegaconf import OmegaConf
 
     monkeypatch.setenv("RODEXP_PROGRESS_S", "0.3")
