@@ -1,6 +1,5 @@
 """Unit tests of the Jacobian estimators: update rules, paper-literal forms, RLS, J0, plugins."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -42,7 +41,6 @@ CLASSES = {
     "dfp_paper": DFPPaper,
     "bfgs_paper": BFGSPaper,
 }
-CONF = Path(__file__).resolve().parents[2] / "conf" / "estimator"
 
 
 def secant_error(J, u, y):
@@ -421,11 +419,20 @@ def test_simple_initialisers():
 
 @pytest.mark.parametrize("name", sorted(CLASSES))
 def test_config_file_matches_the_schema(name):
+    """conf/estimator/<name>.yaml composes to the Config defaults (it restates none of them:
+    it starts from the stored schema), and the plugin builds from the composed node."""
     import dataclasses
 
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
     from omegaconf import OmegaConf
 
-    node = OmegaConf.to_container(OmegaConf.load(CONF / f"{name}.yaml"))
+    from rodexp import cli
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=cli.conf_dir(), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=[f"estimator={name}"])
+    node = OmegaConf.to_container(cfg.estimator)
     assert node.pop("name") == name
     cls = CLASSES[name]
     defaults = {f.name: f.default for f in dataclasses.fields(cls.Config)}
