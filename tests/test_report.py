@@ -109,6 +109,7 @@ def test_report_on_a_real_sweep_and_validation_run(outputs):
     for title in ("Table 2", "Servo diagnosis", "Landscape", "Table 4", "Fig. 1", "Fig. 6",
                   "Fig. 2"):
         assert f"## {title}" in md
+    assert "R1 58 / 33.64 s, SR1 48 / 27.84 s, DFP 32 / 18.56 s, BFGS 22 / 12.76 s." in md
     failures = {r["estimator"]: r for r in _csv(out / "failures.csv")}
     assert set(failures) == {"r1", "bfgs"} and float(failures["r1"]["targets"]) == 2
     assert (out / "success_by_difficulty.csv").exists()

@@ -47,10 +47,10 @@ from pathlib import Path
 from typing import Any
 
 from rodexp.interfaces import Plugin
-from rodexp.plugins.tasks import paper
+from rodexp.plugins.tasks.paper import STEP_S, TABLE2, table2_line
 
-PAPER_TABLE2 = paper.TABLE2
-PAPER_STEP_S = paper.STEP_S  # the control period implied by Table 2: 0.58 s per step
+PAPER_TABLE2 = TABLE2
+PAPER_STEP_S = STEP_S  # the control period implied by Table 2: 0.58 s per step
 PAPER_TABLE4_S = {"thinning": 1.68, "kmeans": 0.98, "som": 0.38}  # s per frame, N = 50
 PAPER_TABLE4_NAME = {"thinning": "OpenCV/thinning", "kmeans": "CL (k-means)", "som": "SOM"}
 PAPER_ORDER = ["r1", "sr1", "dfp", "bfgs"]
@@ -384,7 +384,7 @@ class ReportTask(Plugin):
                 "servo loops divided by the number of targets. Final T3 = ||c - c*|| (m).",
                 "",
                 "Paper, Table 2 (simulation; convergence threshold not given), steps / time: "
-                + paper.table2_line()]
+                + table2_line()]
         if tc.plots and rows:
             plt = _plt()
             fig, ax = plt.subplots(figsize=(6, 3.2))
