@@ -153,7 +153,11 @@ def find_markers(image: np.ndarray, cfg: MaskConfig) -> np.ndarray:
     H, W = image.shape[:2]
     small = image
     if f > 1 and H >= 2 * f and W >= 2 * f:
-        small = cv2.resize(image, (W // f, H // f), interpolation=cv2.INTER_NEAREST)
+        if H % f == 0 and W % f == 0:
+            # an exact factor: INTER_NEAREST picks pixel (f i, f j), i.e. this slice
+            small = np.ascontiguousarray(image[::f, ::f])
+        else:
+            small = cv2.resize(image, (W // f, H // f), interpolation=cv2.INTER_NEAREST)
     else:
         f = 1
     red = _red(cv2.cvtColor(small, cv2.COLOR_BGR2HSV), cfg)
@@ -256,8 +260,9 @@ def _rod_pixels(bgr: np.ndarray, cfg: MaskConfig,
                         np.array(cfg.rod_hsv_high, np.uint8))
         thr = float("nan")
     else:
-        # HSV value V = max(B, G, R): no full HSV conversion of the region
-        b, g, r = cv2.split(bgr)
+        # HSV value V = max(B, G, R): no full HSV conversion of the region (the region
+        # made contiguous first: cv2.split of a strided ROI view costs twice as much)
+        b, g, r = cv2.split(np.ascontiguousarray(bgr))
         v = cv2.max(cv2.max(b, g), r)
         kind = cv2.THRESH_BINARY_INV if cfg.rod == "dark" else cv2.THRESH_BINARY
         if cfg.threshold_mode == "adaptive":

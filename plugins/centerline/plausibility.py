@@ -164,16 +164,31 @@ def _near_mask(mask: np.ndarray, q: np.ndarray, tol: float) -> np.ndarray:
     """(N,) bool: some pixel of the bool ``mask`` lies within ``tol`` px of each point q
     (N, 2) (u, v) in the mask's frame."""
     h, w = mask.shape
-    r = int(np.ceil(tol))
-    du, dv = np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1))
-    disc = du * du + dv * dv <= tol * tol
-    du, dv = du[disc], dv[disc]
+    du, dv = _disc(float(tol))
     iu = np.round(q[:, 0]).astype(int)[:, None] + du[None, :]
     iv = np.round(q[:, 1]).astype(int)[:, None] + dv[None, :]
     inside = (iu >= 0) & (iu < w) & (iv >= 0) & (iv < h)
     hit = np.zeros(iu.shape, bool)
     hit[inside] = mask[iv[inside], iu[inside]]
     return hit.any(axis=1)
+
+
+_DISCS: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _disc(tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets (du, dv) of the integer points within ``tol`` px of the origin (cached: the
+    rod width, hence tol, repeats from frame to frame)."""
+    d = _DISCS.get(tol)
+    if d is None:
+        r = int(np.ceil(tol))
+        du, dv = np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1))
+        disc = du * du + dv * dv <= tol * tol
+        d = (du[disc], dv[disc])
+        if len(_DISCS) >= 64:
+            _DISCS.clear()
+        _DISCS[tol] = d
+    return d
 
 
 _LIMITS = (  # (measure, key, is an upper limit, what it means)

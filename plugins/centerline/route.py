@@ -256,7 +256,7 @@ def _neighbours(sk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     vv, uu = np.nonzero(sk)
     n = len(vv)
     h, w = sk.shape
-    lab = np.full((h + 2, w + 2), -1, dtype=np.int64)
+    lab = np.full((h + 2, w + 2), -1, dtype=np.int32 if n < 2**31 - 1 else np.int64)
     lab[vv + 1, uu + 1] = np.arange(n)
     nb = np.empty((n, 8), dtype=np.int64)
     for k, (dv, du) in enumerate(_DIRS):
