@@ -372,7 +372,8 @@ def _pixels(keep: np.ndarray, offset: tuple[int, int]) -> np.ndarray:
     pts = cv2.findNonZero(m8)  # raster order, as np.nonzero
     if pts is None:
         return np.zeros((0, 2))
-    return pts.reshape(-1, 2).astype(float) + np.asarray(offset, dtype=float)
+    # int32 + float64 -> float64 in one pass (the same values as astype, then +)
+    return np.add(pts.reshape(-1, 2), np.asarray(offset, dtype=float))
 
 
 def mask_loops(keep: np.ndarray, min_hole_px: int = 4) -> int:

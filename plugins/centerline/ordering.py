@@ -298,14 +298,20 @@ def regularize(P: np.ndarray, max_turn_rad: float = np.pi / 2, passes: int = 5,
     return P
 
 
-def extend_ends(P: np.ndarray, pixels: np.ndarray, half_width: float, reach: float) -> np.ndarray:
+def extend_ends(P: np.ndarray, pixels: np.ndarray, half_width: float, reach: float,
+                raster: bool = False) -> np.ndarray:
     """Move each end of the ordered chain P (K, 2) out to the rod's tip.
 
     Clustering methods leave the end nodes about half a node spacing inside the rod. For each
     end: take the mask pixels within ``reach`` of the end point, project them onto the outward
     end tangent, and move the end to the farthest projection minus ``half_width`` (a rod
     drawn with a round cap extends half its width beyond the centerline's end). Ends never
-    move inwards."""
+    move inwards.
+
+    ``raster``: the pixels (M, 2) are in raster order (v non-decreasing, as
+    ``cv2.findNonZero`` and ``np.nonzero`` give them): the box test then reads only the
+    rows within ``reach`` (+1, found by bisection) of the end instead of all M pixels --
+    the same pixels pass, in the same order, so the result is the same."""
     P = np.array(P, dtype=float, copy=True)
     if len(P) < 3 or len(pixels) == 0:
         return P
@@ -317,7 +323,11 @@ def extend_ends(P: np.ndarray, pixels: np.ndarray, half_width: float, reach: flo
         if n <= 1e-9:
             continue
         t /= n
-        box = X[(np.abs(X[:, 0] - e[0]) <= reach) & (np.abs(X[:, 1] - e[1]) <= reach)]
+        Xe = X
+        if raster:
+            lo, hi = np.searchsorted(X[:, 1], [e[1] - reach - 1.0, e[1] + reach + 1.0])
+            Xe = X[lo:hi]
+        box = Xe[(np.abs(Xe[:, 0] - e[0]) <= reach) & (np.abs(Xe[:, 1] - e[1]) <= reach)]
         near = box[np.linalg.norm(box - e, axis=1) <= reach]
         if len(near) == 0:
             continue

@@ -300,7 +300,8 @@ class BaseExtractor(Plugin):
             spacing = length / max(len(curve) - 1, 1)
             pix = rt.pixels if rt is not None else prep.pixels
             curve = ordering.extend_ends(curve, pix, half_w,
-                                         reach=spacing + 2.0 * half_w + 3.0)
+                                         reach=spacing + 2.0 * half_w + 3.0,
+                                         raster=True)  # both from cv2.findNonZero
         ref = self._reference(curve, prep.markers, reference_px)
         curve = ordering.orient(curve, ref)
         c = ordering.resample(curve, cfg.n_points)
@@ -355,8 +356,8 @@ class BaseExtractor(Plugin):
             band = cv2.resize(band, (band.shape[1] * fd, band.shape[0] * fd),
                               interpolation=cv2.INTER_NEAREST)
         sel = cv2.findNonZero(cv2.bitwise_and(m8, band[:h, :w]))
-        rt.pixels = (sel.reshape(-1, 2).astype(float) + off if sel is not None
-                     else prep.pixels)
+        # int32 + float64 -> float64 in one pass (the same values as astype, then +)
+        rt.pixels = np.add(sel.reshape(-1, 2), off) if sel is not None else prep.pixels
         return rt
 
     def _curve_by_pieces(self, prep: Prepared, info: dict, reference_px) -> np.ndarray:

@@ -86,6 +86,28 @@ def test_extend_ends_reaches_the_tip():
     assert E[0, 0] == pytest.approx(2.5) and E[-1, 0] == pytest.approx(97.5)
 
 
+def test_extend_ends_raster_search_is_the_full_search():
+    # pixels of a curved band in raster order (as cv2.findNonZero gives them): the row
+    # window of raster=True sees the same pixels as the full box test, so the same ends
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        a = rng.uniform(0.2, 1.5)
+        m = np.zeros((120, 160), bool)
+        uu, vv = np.meshgrid(np.arange(160), np.arange(120))
+        m |= np.abs(vv - (60 + 30 * np.sin(a * uu / 25.0))) <= rng.uniform(1.5, 5.0)
+        vv, uu = np.nonzero(m)
+        off = rng.integers(0, 50, 2)
+        pix = np.column_stack([uu, vv]).astype(float) + off
+        cu = np.linspace(12.0, 148.0, 15)  # the chain ends 12 px inside the band
+        chain = np.column_stack([cu, 60 + 30 * np.sin(a * cu / 25.0)]) + off
+        chain = chain + rng.normal(0.0, 0.7, chain.shape)
+        reach = float(rng.uniform(5.0, 30.0))
+        full = ordering.extend_ends(chain, pix, 2.5, reach=reach)
+        fast = ordering.extend_ends(chain, pix, 2.5, reach=reach, raster=True)
+        assert np.array_equal(full, fast)
+        assert not np.array_equal(full, chain)  # the ends did move
+
+
 def test_regularize_removes_back_and_forth():
     P = np.column_stack([np.arange(20.0), np.zeros(20)])
     Z = P.copy()
