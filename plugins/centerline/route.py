@@ -256,14 +256,17 @@ def _neighbours(sk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     vv, uu = np.nonzero(sk)
     n = len(vv)
     h, w = sk.shape
-    lab = np.full((h + 2, w + 2), -1, dtype=np.int32 if n < 2**31 - 1 else np.int64)
-    lab[vv + 1, uu + 1] = np.arange(n)
+    W = w + 2
+    lab = np.full((h + 2) * W, -1, dtype=np.int32 if n < 2**31 - 1 else np.int64)
+    at = (vv + 1) * W + (uu + 1)  # flat index of each pixel in the padded grid
+    lab[at] = np.arange(n)
     nb = np.empty((n, 8), dtype=np.int64)
     for k, (dv, du) in enumerate(_DIRS):
-        nb[:, k] = lab[vv + 1 + dv, uu + 1 + du]
+        nb[:, k] = lab[at + (dv * W + du)]
     for k in range(4, 8):
         dv, du = _DIRS[k]
-        side = (lab[vv + 1, uu + 1 + du] >= 0) | (lab[vv + 1 + dv, uu + 1] >= 0)
+        # the two side neighbours of this diagonal are columns of nb already
+        side = (nb[:, _DIRS.index((0, du))] >= 0) | (nb[:, _DIRS.index((dv, 0))] >= 0)
         nb[side, k] = -1
     return np.column_stack([vv, uu]), nb
 
@@ -355,6 +358,18 @@ def route_labels(rt: Route, k: int) -> np.ndarray:
     t = np.linspace(0.0, s[-1], k)
     idx = np.clip(np.searchsorted(s, t), 0, len(P) - 1)
     return np.asarray(rt.labels)[idx]
+
+
+def _median(a: np.ndarray) -> float:
+    """``float(np.median(a))`` of a non-empty 1-D array without NaN, in a's dtype as
+    np.median computes it (partition; the mean of the two middle values for an even
+    length), without np.median's generic overhead (it runs per branch)."""
+    n = len(a)
+    k = n // 2
+    if n % 2:
+        return float(np.partition(a, k)[k])
+    p = np.partition(a, (k - 1, k))
+    return float((p[k - 1] + p[k]) / 2)
 
 
 def _path_length(P: np.ndarray) -> float:
@@ -675,11 +690,12 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
     dt = cv2.distanceTransform(small.view(np.uint8) if small.flags.c_contiguous
                                else small.astype(np.uint8), cv2.DIST_L2, 3)
     half = dt[pix_vu[:, 0], pix_vu[:, 1]]
+    half_med = _median(half) if len(half) else 0.0  # used twice below
     if not width and len(half) >= 10:
         # the rod's width from the skeleton's distance map (a pixel's distance to the
         # background is (W + 1) / 2 at the middle of a W px rod): blobs touching the rod
         # inflate 2 area / perimeter, not this median
-        w_dt = f * (2.0 * float(np.median(half)) - 1.0)
+        w_dt = f * (2.0 * half_med - 1.0)
         w = max(1.0, min(w, w_dt)) if w_dt > 0 else w
     info["rod_width_px"] = w
 
@@ -789,11 +805,11 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
     # touching it: clutter), not part of the rod
     lo_r, hi_r = cfg.min_width_ratio, cfg.max_width_ratio
     if len(half) and (lo_r > 0 or hi_r > 0):
-        ref = float(np.median(half))
+        ref = half_med
         cand = [b for b in branches if b.alive and b.length >= w and len(b.px) > 2]
         foreign = []
         for b in cand:
-            r = float(np.median(half[b.px[1:-1]])) / max(ref, 1e-9)
+            r = _median(half[b.px[1:-1]]) / max(ref, 1e-9)
             if (hi_r > 0 and r > hi_r) or (lo_r > 0 and r < lo_r):
                 foreign.append(b)
         if len(foreign) < len(cand):

@@ -294,3 +294,17 @@ def test_real_masks_with_loops_are_covered(name):
         sk_cut = np.column_stack(np.nonzero(skeletonize(cut))[::-1]).astype(float)
         covs.append(coverage(sk_cut, c))
     assert np.mean(covs) >= 0.75, covs
+
+
+def test_median_is_numpys_median():
+    # route's branch-width median: the same float as np.median (odd and even lengths,
+    # float32 distance-map values with ties, float64)
+    from rodexp.plugins.centerline.route import _median
+
+    rng = np.random.default_rng(5)
+    for n in range(1, 40):
+        for div in (1.0, 3.0, 7.0):
+            a = (rng.integers(0, 12, n) / div).astype(np.float32)
+            assert _median(a) == float(np.median(a))
+            b = rng.normal(size=n)
+            assert _median(b) == float(np.median(b))
