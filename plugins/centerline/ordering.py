@@ -95,11 +95,23 @@ def chain_assign(X: np.ndarray, W: np.ndarray, prev: np.ndarray | None,
         return cKDTree(np.asarray(W, dtype=np.float64)).query(
             np.asarray(X, dtype=np.float64), k=1)[1].astype(np.intp)
     K = len(W)
-    cand = np.clip(prev[:, None] + np.arange(-window, window + 1)[None, :], 0, K - 1)
+    # the candidates of a point depend on its previous node only: a (K, 2 window + 1)
+    # table of candidate nodes and their coordinates, read by row for each point (a row
+    # gather instead of clipping and gathering M (2 window + 1) indices); the squared
+    # distances (w - x)^2 + (w - y)^2 in float32, in place (w - x = -(x - w) exactly, so
+    # the same values as the textbook (x - w)^2 + (y - w)^2 and the same argmin)
+    cand = np.clip(np.arange(K)[:, None] + np.arange(-window, window + 1)[None, :], 0, K - 1)
+    X = np.asarray(X)
     Wf = np.asarray(W, dtype=np.float32)
-    du = X[:, 0, None] - Wf[cand, 0]
-    dv = X[:, 1, None] - Wf[cand, 1]
-    return cand[np.arange(len(X)), np.argmin(du * du + dv * dv, axis=1)]
+    dt = np.result_type(X.dtype, np.float32)  # the dtype of X - Wf
+    du = Wf[cand, 0][prev].astype(dt, copy=False)
+    du -= X[:, 0, None]
+    du *= du
+    dv = Wf[cand, 1][prev].astype(dt, copy=False)
+    dv -= X[:, 1, None]
+    dv *= dv
+    du += dv
+    return cand[prev, np.argmin(du, axis=1)]
 
 
 def mst_parents(D: np.ndarray) -> np.ndarray:

@@ -122,3 +122,21 @@ def test_chain_is_folded():
     F = P.copy()
     F[20:30] = F[20:30][::-1]
     assert ordering.chain_is_folded(F)
+
+
+def test_chain_assign_window_is_the_textbook_search():
+    # the windowed search by a table of candidates: the same node as the textbook
+    # expression (clip the window, squared distances, first minimum), float32 and float64
+    rng = np.random.default_rng(8)
+    for dtype in (np.float32, np.float64):
+        for M, K, win in ((500, 40, 3), (2000, 150, 3), (300, 12, 5)):
+            X = rng.uniform(0, 400, (M, 2)).astype(dtype)
+            X[::7] = np.round(X[::7])  # ties on a pixel grid
+            W = np.round(rng.uniform(0, 400, (K, 2)) * 2) / 2
+            prev = rng.integers(0, K, M)
+            cand = np.clip(prev[:, None] + np.arange(-win, win + 1)[None, :], 0, K - 1)
+            Wf = W.astype(np.float32)
+            du = X[:, 0, None] - Wf[cand, 0]
+            dv = X[:, 1, None] - Wf[cand, 1]
+            ref = cand[np.arange(M), np.argmin(du * du + dv * dv, axis=1)]
+            assert np.array_equal(ordering.chain_assign(X, W, prev, win), ref)
