@@ -95,11 +95,23 @@ def chain_assign(X: np.ndarray, W: np.ndarray, prev: np.ndarray | None,
         return cKDTree(np.asarray(W, dtype=np.float64)).query(
             np.asarray(X, dtype=np.float64), k=1)[1].astype(np.intp)
     K = len(W)
-    cand = np.clip(prev[:, None] + np.arange(-window, window + 1)[None, :], 0, K - 1)
+    # the candidates of a point depend on its previous node only: a (K, 2 window + 1)
+    # table of candidate nodes and their coordinates, read by row for each point (a row
+    # gather instead of clipping and gathering M (2 window + 1) indices); the squared
+    # distances (w - x)^2 + (w - y)^2 in float32, in place (w - x = -(x - w) exactly, so
+    # the same values as the textbook (x - w)^2 + (y - w)^2 and the same argmin)
+    cand = np.clip(np.arange(K)[:, None] + np.arange(-window, window + 1)[None, :], 0, K - 1)
+    X = np.asarray(X)
     Wf = np.asarray(W, dtype=np.float32)
-    du = X[:, 0, None] - Wf[cand, 0]
-    dv = X[:, 1, None] - Wf[cand, 1]
-    return cand[np.arange(len(X)), np.argmin(du * du + dv * dv, axis=1)]
+    dt = np.result_type(X.dtype, np.float32)  # the dtype of X - Wf
+    du = Wf[cand, 0][prev].astype(dt, copy=False)
+    du -= X[:, 0, None]
+    du *= du
+    dv = Wf[cand, 1][prev].astype(dt, copy=False)
+    dv -= X[:, 1, None]
+    dv *= dv
+    du += dv
+    return cand[prev, np.argmin(du, axis=1)]
 
 
 def mst_parents(D: np.ndarray) -> np.ndarray:
@@ -298,14 +310,20 @@ def regularize(P: np.ndarray, max_turn_rad: float = np.pi / 2, passes: int = 5,
     return P
 
 
-def extend_ends(P: np.ndarray, pixels: np.ndarray, half_width: float, reach: float) -> np.ndarray:
+def extend_ends(P: np.ndarray, pixels: np.ndarray, half_width: float, reach: float,
+                raster: bool = False) -> np.ndarray:
     """Move each end of the ordered chain P (K, 2) out to the rod's tip.
 
     Clustering methods leave the end nodes about half a node spacing inside the rod. For each
     end: take the mask pixels within ``reach`` of the end point, project them onto the outward
     end tangent, and move the end to the farthest projection minus ``half_width`` (a rod
     drawn with a round cap extends half its width beyond the centerline's end). Ends never
-    move inwards."""
+    move inwards.
+
+    ``raster``: the pixels (M, 2) are in raster order (v non-decreasing, as
+    ``cv2.findNonZero`` and ``np.nonzero`` give them): the box test then reads only the
+    rows within ``reach`` (+1, found by bisection) of the end instead of all M pixels --
+    the same pixels pass, in the same order, so the result is the same."""
     P = np.array(P, dtype=float, copy=True)
     if len(P) < 3 or len(pixels) == 0:
         return P
@@ -317,7 +335,11 @@ def extend_ends(P: np.ndarray, pixels: np.ndarray, half_width: float, reach: flo
         if n <= 1e-9:
             continue
         t /= n
-        box = X[(np.abs(X[:, 0] - e[0]) <= reach) & (np.abs(X[:, 1] - e[1]) <= reach)]
+        Xe = X
+        if raster:
+            lo, hi = np.searchsorted(X[:, 1], [e[1] - reach - 1.0, e[1] + reach + 1.0])
+            Xe = X[lo:hi]
+        box = Xe[(np.abs(Xe[:, 0] - e[0]) <= reach) & (np.abs(Xe[:, 1] - e[1]) <= reach)]
         near = box[np.linalg.norm(box - e, axis=1) <= reach]
         if len(near) == 0:
             continue
