@@ -300,13 +300,18 @@ def _fast_exit(code: int) -> None:
 
 
 def moved_key_hint(argv: list[str]) -> str:
-    """Where the loop's settings went: ``task.max_steps`` is ``task.servo.max_steps`` since
-    ``deform`` nests the loop's ``ServoConfig`` (empty when no override uses an old name)."""
+    """Where the loop's settings went: in ``deform`` (the default task), ``task.max_steps`` is
+    ``task.servo.max_steps`` since it nests the loop's ``ServoConfig``. Empty when no override
+    uses an old name or another task is chosen (``landscape`` and ``validate_jacobian`` keep
+    some of these keys at task level)."""
     import dataclasses
 
     from rodexp.loop import ServoConfig
 
     moved = {f.name for f in dataclasses.fields(ServoConfig)} - {"tol"}
+    tasks = [a.split("=", 1)[1] for a in argv if a.split("=", 1)[0].lstrip("+~") == "task"]
+    if any(t != "deform" for t in tasks):
+        return ""
     old = []
     for arg in argv:
         key = arg.split("=", 1)[0].lstrip("+~")
@@ -316,8 +321,7 @@ def moved_key_hint(argv: list[str]) -> str:
     if not old:
         return ""
     new = ", ".join(k.replace("task.", "task.servo.", 1) for k in old)
-    return (f"the deform task's loop settings are under task.servo: {', '.join(old)} is now "
-            f"{new} (validate_jacobian keeps task.jacobian_init)")
+    return f"the deform task's loop settings are under task.servo: {', '.join(old)} is now {new}"
 
 
 def main(argv: list[str] | None = None) -> Any:
@@ -357,8 +361,8 @@ def main(argv: list[str] | None = None) -> Any:
     try:
         result = _app()
     except SystemExit as exc:
-        hint = moved_key_hint(argv)
-        if exc.code not in (0, None) and hint:
+        hint = moved_key_hint(argv) if exc.code == 1 else ""  # Hydra's compose error
+        if hint:
             print(f"[rodexp] {hint}", file=sys.stderr, flush=True)
         raise
     except KeyboardInterrupt:

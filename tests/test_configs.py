@@ -139,6 +139,8 @@ def test_nested_group_yaml_restates_no_default():
 
 def test_schema_nodes_are_the_dataclass_defaults():
     """The stored schema node is the dataclass (name added): what every YAML starts from."""
+    import dataclasses
+
     from hydra.core.config_store import ConfigStore
     from omegaconf import OmegaConf
 
@@ -148,10 +150,9 @@ def test_schema_nodes_are_the_dataclass_defaults():
         for name in registry.available(group):
             schema = registry.config_schema(group, name)
             node = repo["schema"][group][f"{name}.yaml"].node
-            expected = {"name": name}
-            if schema is not None:
-                expected.update(OmegaConf.to_container(OmegaConf.structured(schema)))
-            assert OmegaConf.to_container(node) == expected, (group, name)
+            # independent of how the node is made: the dataclass's own instance
+            expected = {"name": name, **(dataclasses.asdict(schema()) if schema else {})}
+            assert _same(OmegaConf.to_container(node), expected), (group, name)
 
 
 @pytest.mark.parametrize("experiment", sorted(p.stem for p in (CONF / "experiment").glob("*.yaml")))

@@ -19,7 +19,7 @@ def _imports(path: Path) -> list[tuple[int, str]]:
 
 
 def test_the_core_imports_no_plugin():
-    files = sorted(CORE.glob("*.py"))
+    files = sorted(CORE.rglob("*.py"))
     assert len(files) >= 10
     bad = [f"{p.name}:{line} imports {mod}" for p in files for line, mod in _imports(p)
            if mod == "plugins" or mod.startswith(("plugins.", "rodexp.plugins"))]

@@ -5,9 +5,9 @@ defaults:
   - /schema/task/deform@_here_
   - _self_
 
-# target_min_change_rel: a target differs from the start by >= 3% of L RMS per point
-# tol_rel: converged when the RMS point error <= 0.4% of the rod length
-# tol_px: ... or <= 1.5 px with a camera (backend.observation=image, ur5)
+# target_min_change_rel: a target differs from the start by at least this x L, RMS per point
+# tol_rel: converged when the RMS point error <= tol_rel x the rod length
+# tol_px: ... or <= tol_px pixels with a camera (backend.observation=image, ur5)
 # servo: the loop's settings (task.servo.<key>=...)
 #   max_steps: every step of every phase counts
 #   max_linear_step_m: the paper's saturation, per step and DOF (and max_angular_step_rad)

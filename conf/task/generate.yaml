@@ -1,6 +1,6 @@
 # A dataset of simulated shapes from seeded random gripper motions
 # (rodexp/plugins/tasks/generate.py): <run_dir>/<filename>.npz + .json, logged as artifacts.
-# Load with rodexp.plugins.backends.sim.dataset.load_dataset(path) -> (C, R, meta).
+# Load with rodexp.data.load_dataset(path) -> (C, R, meta).
 # Defaults: GenerateConfig (rodexp.plugins.tasks.generate), the one source;
 # `rodexp task=generate --cfg job` prints the composed values.
 defaults:

@@ -1,7 +1,8 @@
 # The feature-error landscape of a servo configuration on its deform targets, without
 # servoing (rodexp/plugins/tasks/landscape.py): does ||s - s*|| fall steadily along the
 # straight path from the start to each target pose? The keys mean what they mean in
-# task=deform, so deform presets work unchanged:
+# task=deform (max_*_step_*: deform's task.servo.max_*_step_*), so deform presets that set no
+# task.servo key work unchanged:
 #   rodexp -m +experiment=paper_table2 task=landscape estimator=r1 features=pca,dae features.p=2,4,6
 # Metrics: landscape_steerable (share of targets where the feature error never rises on the
 # path and the features' Gauss-Newton step moves the shape towards c* at every pose of it),

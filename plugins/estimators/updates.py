@@ -416,7 +416,7 @@ def _core(J: np.ndarray, frame: Frame, uh: np.ndarray, yh: np.ndarray) -> tuple:
     (q, q) (``J_pre = J + Q M``; Q kills the completion of ``S_c``), ``c`` (q,),
     ``Su = S_c u`` (q,),
     ``rc = Q^T r = c - S_c u`` (q,), ``r_perp = (I - Q Q^T) r`` (p,) (None when
-    ``Q Q^T = I``: k = p < q) and ``mu`` the completion weight.
+    ``Q Q^T = I``: k = p <= q) and ``mu`` the completion weight.
     With ``C = Q^T J`` and ``g = y - J u`` (the residual of J)::
 
         k = q (P_D = I):  S_c = sym(C),  c = Q^T y

@@ -11,7 +11,7 @@ A *reference* is a string a user types in a config:
 Artifacts of a run are downloaded once with MLflow's client into
 ``<cache_dir>/mlflow/<run_id>/`` (atomically: into a temporary folder, then renamed) and
 reused afterwards. Datasets are verified with
-:func:`rodexp.plugins.backends.sim.dataset.load_dataset` (format, shapes, SHA-256) every time
+:func:`rodexp.data.load_dataset` (format, shapes, SHA-256) every time
 they are loaded; models are opened with
 :func:`rodexp.plugins.features.serialization.load_features`, which never unpickles.
 

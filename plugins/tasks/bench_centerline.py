@@ -66,11 +66,12 @@ from typing import Any
 import numpy as np
 
 from rodexp.interfaces import ObservationError, Plugin
+from rodexp.plugins.tasks.paper import TABLE4_S
 
 __all__ = ["BenchCenterlineTask", "DIFFICULTIES", "MBEST_REFERENCE", "PAPER_TABLE4_S",
            "cut_mask", "render_crossed", "sample_shapes"]
 
-PAPER_TABLE4_S = {"thinning": 1.68, "kmeans": 0.98, "som": 0.38}  # s per frame, N = 50
+PAPER_TABLE4_S = TABLE4_S  # the paper's Table 4: s per frame, N = 50
 
 # mBEST (Choi et al., RA-L 2023), run from its public code on this machine by the author of
 # issue 20 (its longest path): skeleton coverage within 3 px, n_points = 200

@@ -19,7 +19,8 @@ Logged: per step ``T1``, ``T2`` (a-priori J), ``T3``, ``u_norm``, ``e_norm`` (fo
 target, with step numbers); per target ``target_steps``, ``target_final_T3``,
 ``target_converged`` (step = target index); summary ``steps`` (median over targets),
 ``converged`` (1 if every target converged), ``success_rate``, ``final_T3`` (median),
-``final_rms_m`` (``final_rms_px`` with a camera), ``time_s``, ``control_step_ms``. Plots:
+``final_rms_m`` (``final_rms_px`` with a camera), ``time_s``, ``control_step_ms``, and
+``tol_m`` (``tol_px``): the RMS tolerance the loop used (``task.servo.tol`` is derived). Plots:
 T3 and |u| over the steps, and the shape progress.
 
 With ``backend.observation=image`` the whole vision pipeline runs in the loop: every frame
@@ -45,9 +46,6 @@ from rodexp.plugins.tasks.common import (
     observation_extractor,
     shape_library,
 )
-
-#: flat ``task.<key>`` names of the loop's settings before they moved under ``task.servo``
-MOVED_TO_SERVO = tuple(f.name for f in dataclasses.fields(loop.ServoConfig) if f.name != "tol")
 
 
 @dataclass
@@ -175,6 +173,8 @@ class DeformTask(Plugin):
             obs0 = backend.reset(seed=ctx.seed)
             L = float(backend.rod_length_m)
             servo_cfg = tc.servo_config(L, camera=extractor is not None)
+            # the tolerance the loop uses (task.servo.tol is derived: tol_rel x L or tol_px)
+            ctx.log_metric(f"tol_{unit}", servo_cfg.tol)
             is_ang = angular_mask(backend)
             max_step = np.where(is_ang, tc.servo.max_angular_step_rad,
                                 tc.servo.max_linear_step_m)

@@ -26,11 +26,14 @@ moves the shape towards c* at every pose of it), ``landscape_gn_cos``,
 ``landscape/pairs.json``: per pair (target index as in deform) its scores, so a deform run's
 per-target diagnosis can be set beside it (``rodexp task=report`` does).
 
-The keys ``n_targets``, ``target_seed``, ``target_min_change_rel``, ``max_linear_step_m``,
-``max_angular_step_rad`` and ``fit`` mean what they mean in ``deform``, so a deform preset
-(``+experiment=paper_table2``) works unchanged with ``task=landscape``. Only the simulator
-with centerline observations can walk the paths; other backends are refused with a clear
-error.
+The keys ``n_targets``, ``target_seed``, ``target_min_change_rel`` and ``fit`` mean what
+they mean in ``deform``, and ``max_linear_step_m`` / ``max_angular_step_rad`` what deform's
+``task.servo.max_linear_step_m`` / ``max_angular_step_rad`` mean, so a deform preset that
+sets none of deform's loop settings (``paper_table2``, ``paper_table2_dual_arm``,
+``sim_to_elastica``, ``ur5_cell``) works unchanged with ``task=landscape``; one that sets
+``task.servo`` (``paper_conditions``, ``tune_mpc``) is refused with the key named. Only the
+simulator with centerline observations can walk the paths; other backends are refused with
+a clear error.
 """
 
 from __future__ import annotations

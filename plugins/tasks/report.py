@@ -47,12 +47,20 @@ from pathlib import Path
 from typing import Any
 
 from rodexp.interfaces import Plugin
-from rodexp.plugins.tasks.paper import STEP_S, TABLE2, table2_line
+from rodexp.plugins.tasks.paper import (
+    STEP_S,
+    TABLE2,
+    TABLE4_NAME,
+    TABLE4_S,
+    step_text,
+    table2_line,
+    table4_line,
+)
 
 PAPER_TABLE2 = TABLE2
 PAPER_STEP_S = STEP_S  # the control period implied by Table 2: 0.58 s per step
-PAPER_TABLE4_S = {"thinning": 1.68, "kmeans": 0.98, "som": 0.38}  # s per frame, N = 50
-PAPER_TABLE4_NAME = {"thinning": "OpenCV/thinning", "kmeans": "CL (k-means)", "som": "SOM"}
+PAPER_TABLE4_S = TABLE4_S  # s per frame, N = 50
+PAPER_TABLE4_NAME = TABLE4_NAME
 PAPER_ORDER = ["r1", "sr1", "dfp", "bfgs"]
 CONFIG_KEYS = ["estimator.name", "controller.name", "features.name", "features.p",
                "backend.name", "task.fit.backend", "backend.layout", "planner.name",
@@ -379,8 +387,8 @@ class ReportTask(Plugin):
                                      ".2f"]
         text = [_md_table(header, rows, specs), "",
                 "Steps: median over the targets that converged (mean over runs when several "
-                "runs share a row, e.g. seeds). Time at 0.58 s/step: our steps at the paper's "
-                "control period (33.64 s / 58 steps). Compute per target: our wall time of the "
+                "runs share a row, e.g. seeds). Time at the paper's control period: our steps x "
+                + step_text() + ". Compute per target: our wall time of the "
                 "servo loops divided by the number of targets. Final T3 = ||c - c*|| (m).",
                 "",
                 "Paper, Table 2 (simulation; convergence threshold not given), steps / time: "
@@ -585,8 +593,8 @@ class ReportTask(Plugin):
             self.files.append(_write_csv(self.out / "table4_levels.csv", lv_header, lv_rows))
             text += ["", "Mean centerline error (px) per difficulty:", "",
                      _md_table(lv_header, lv_rows, ["s"] + [".3f"] * len(levels))]
-        text += ["", "Paper, Table 4 (N = 50, per frame): thinning 1.68 s, CL (k-means) 0.98 s, "
-                 "SOM 0.38 s. Timing depends on the machine and its load."]
+        text += ["", f"Paper, Table 4 (N = 50, per frame): {table4_line()}. Timing depends on "
+                 "the machine and its load."]
         return "\n".join(text)
 
     # -- Fig. 1 ----------------------------------------------------------------------------

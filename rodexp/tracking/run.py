@@ -13,6 +13,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from rodexp.data import json_default
 from rodexp.tracking.params import MAX_PARAM_KEY, MAX_PARAM_VALUE, params_from_config
 from rodexp.tracking.store import (
     PENDING_FILE,
@@ -175,7 +176,7 @@ class Tracker:
 
             path.write_text(yaml.safe_dump(obj, sort_keys=False))
         else:
-            path.write_text(json.dumps(obj, indent=2, default=str))
+            path.write_text(json.dumps(obj, indent=2, default=json_default))
         self.log_artifact(path, str(Path(filename).parent) if "/" in filename else None)
         return path
 

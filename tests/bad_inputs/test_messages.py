@@ -44,6 +44,17 @@ def test_an_old_flat_loop_key_says_where_it_went(cli):
     assert "task.max_steps is now task.servo.max_steps" in last, proc.stderr[-2000:]
 
 
+def test_the_moved_key_hint_is_for_deform_only():
+    from rodexp.cli import moved_key_hint
+
+    assert "task.servo.max_steps" in moved_key_hint(["task.max_steps=5"])
+    assert "task.servo.refine" in moved_key_hint(["task=deform", "+task.refine=centerline"])
+    # landscape and validate_jacobian keep these keys at task level
+    assert moved_key_hint(["task=landscape", "task.max_linear_step_m=-1"]) == ""
+    assert moved_key_hint(["task=validate_jacobian", "task.jacobian_init.method=x"]) == ""
+    assert moved_key_hint(["task.servo.max_steps=5", "task.tol_rel=0.01"]) == ""
+
+
 def test_full_traceback_with_hydra_full_error(cli):
     proc, _ = cli(["task.servo.max_steps=0"], extra_env={"HYDRA_FULL_ERROR": "1"})
     assert proc.returncode != 0

@@ -602,12 +602,12 @@ def reference_learned_step(kind, J, A, u, y, eps, tau):
     return J_pre + Q @ dS + np.outer(r_perp, v) / (v @ uh), A_new, status
 
 
-@pytest.mark.parametrize("cls", [SR1, DFP, BFGS])
-@pytest.mark.parametrize("p,q", [(4, 2), (3, 3), (4, 6), (6, 6), (2, 5), (5, 1), (6, 4)])
-def test_plugin_step_equals_the_documented_formulas(cls, p, q):
-    """The plugins' fused step (``updates.quasi_newton_step``: companion R1, polar frame,
-    symmetric core) equals the formulas written plainly, status included, along 8-step
-    trajectories; the default tau gives both textbook and PSB steps."""
+STEP_SHAPES = [(4, 2), (3, 3), (4, 6), (6, 6), (2, 5), (5, 1), (6, 4)]
+
+
+def _steps_against_the_formulas(cls, p, q):
+    """Walk 25 8-step trajectories, checking each step against the plain formulas; return
+    the statuses seen."""
     c = cls().cfg
     seen = set()
     for d in range(25):
@@ -627,7 +627,24 @@ def test_plugin_step_equals_the_documented_formulas(cls, p, q):
             np.testing.assert_allclose(J_new, J_ref, rtol=0, atol=1e-11 * np.abs(J_ref).max())
             np.testing.assert_allclose(est.A_, A_ref, rtol=0, atol=1e-12 * np.abs(A_ref).max())
             J, A = J_new, est.A_.copy()
-    assert UpdateStatus.UPDATED in seen
+    return seen
+
+
+@pytest.mark.parametrize("cls", [SR1, DFP, BFGS])
+@pytest.mark.parametrize("p,q", STEP_SHAPES)
+def test_plugin_step_equals_the_documented_formulas(cls, p, q):
+    """The plugins' fused step (``updates.quasi_newton_step``: companion R1, polar frame,
+    symmetric core) equals the formulas written plainly, status included, along 8-step
+    trajectories."""
+    assert UpdateStatus.UPDATED in _steps_against_the_formulas(cls, p, q)
+
+
+@pytest.mark.parametrize("cls", [SR1, DFP, BFGS])
+def test_the_default_tau_gives_textbook_and_psb_steps(cls):
+    """Over the shapes above, the default safeguard takes both branches, and both equal the
+    plain formulas."""
+    seen = set().union(*(_steps_against_the_formulas(cls, p, q) for p, q in STEP_SHAPES))
+    assert {UpdateStatus.UPDATED, UpdateStatus.FALLBACK} <= seen, seen
 
 
 def test_plugins_give_the_documented_status_on_unusual_data():

@@ -303,14 +303,11 @@ def test_close_stops_ends_the_script_and_is_idempotent(make):
 def test_step_constraints_keep_every_rule():
     """Random steps within the step limits that satisfy the linearised rules pass the
     layer's own feasibility check (no clamp, no refusal), near the distance limits too."""
-    from rodexp.plugins.backends.ur5.backend import UR5Config, _default_arms
-    from rodexp.plugins.backends.ur5.safety import SafetyLayer, SafetyLimits
+    from rodexp.plugins.backends.ur5.backend import UR5Backend, UR5Config
+    from rodexp.plugins.backends.ur5.safety import SafetyLayer
 
     c = UR5Config()
-    boxes = np.array([a.box for a in _default_arms()], dtype=float)
-    lim = SafetyLimits(period_s=1.0, max_linear_speed_mps=0.01, max_angular_speed_radps=0.1,
-                       boxes=boxes, max_gripper_distance_m=0.95 * c.rod_length_m,
-                       min_gripper_distance_m=0.05)
+    lim = UR5Backend(control_period_s=1.0).limits  # the limits as the backend builds them
     layer = SafetyLayer(lim, lambda reason: None)
     rng = np.random.default_rng(0)
     max_step = np.array([0.01, 0.01, 0.1, 0.01, 0.01, 0.1])

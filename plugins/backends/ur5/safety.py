@@ -81,21 +81,24 @@ class TerminatedError(SafetyError):
 
 @dataclass
 class SafetyLimits:
-    """Limits in the cell frame. ``boxes``: per arm (xmin, xmax, ymin, ymax, thmin, thmax)."""
+    """Limits in the cell frame. ``boxes``: per arm (xmin, xmax, ymin, ymax, thmin, thmax).
+
+    No defaults here: ``UR5Backend`` builds it from ``UR5Config`` (the one source of the
+    values, and of their meaning), by field name."""
 
     period_s: float
     max_linear_speed_mps: float
     max_angular_speed_radps: float
     boxes: np.ndarray  # (2, 6)
     max_gripper_distance_m: float
-    min_gripper_distance_m: float = 0.0
-    saturation: str = "clip"  # clip | scale
-    on_infeasible: str = "raise"  # raise | clamp
-    pose_margin_m: float = 0.01
-    pose_margin_rad: float = 0.05
-    max_z_drift_m: float = 0.01
-    max_frame_age_s: float = 0.5
-    black_level: float = 5.0
+    min_gripper_distance_m: float
+    saturation: str  # clip | scale
+    on_infeasible: str  # raise | clamp
+    pose_margin_m: float
+    pose_margin_rad: float
+    max_z_drift_m: float
+    max_frame_age_s: float
+    black_level: float
 
     @property
     def is_angular(self) -> np.ndarray:
