@@ -369,6 +369,8 @@ def _median(a: np.ndarray) -> float:
     if n % 2:
         return float(np.partition(a, k)[k])
     p = np.partition(a, (k - 1, k))
+    if p.dtype.kind in "iub":  # np.median averages integers in float64: no overflow
+        return (float(p[k - 1]) + float(p[k])) / 2
     return float((p[k - 1] + p[k]) / 2)
 
 

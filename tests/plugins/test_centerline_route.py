@@ -308,3 +308,6 @@ def test_median_is_numpys_median():
             assert _median(a) == float(np.median(a))
             b = rng.normal(size=n)
             assert _median(b) == float(np.median(b))
+        # integer pixels (e.g. uint8 widths): averaged without overflow, as np.median does
+        c = rng.integers(200, 256, n).astype(np.uint8)
+        assert _median(c) == float(np.median(c))
