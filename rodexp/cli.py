@@ -72,7 +72,51 @@ def conf_dir() -> str:
     return str(Path(str(resources.files("rodexp.conf"))).resolve())
 
 
-_configs_registered = False
+_stored: set[tuple[str, str]] = set()
+
+
+def _schema_node(kind: str, name: str) -> dict[str, Any]:
+    """The plain node of one plugin: ``name`` plus its ``Config`` dataclass's defaults
+    (nested blocks included). A plugin that cannot be loaded gets ``{name}`` only, with a
+    warning; the job then fails at validation with the loader's error."""
+    import dataclasses
+
+    node: dict[str, Any] = {"name": name}
+    try:
+        schema = registry.config_schema(kind, name)
+    except registry.RegistryError as exc:
+        print(f"[rodexp] warning: {exc}", file=sys.stderr)
+        return node
+    if schema is not None:
+        node.update(dataclasses.asdict(schema()))  # 1 ms for all, OmegaConf.structured: 100
+    return node
+
+
+def _lazy_config_node():
+    """A Hydra ``ConfigNode`` whose ``node`` is built on first use (see
+    :func:`_register_plugin_configs`). ``ConfigStore.load`` shallow-copies the stored entry
+    and assigns a deep copy of ``node`` to the copy; the setter keeps that."""
+    from hydra.core.config_store import ConfigNode
+
+    class LazyConfigNode(ConfigNode):
+        def __init__(self, kind: str, plugin: str, name: str, group: str) -> None:
+            self.__dict__.update(name=name, group=group, package=None, provider="rodexp",
+                                 _kind=kind, _plugin=plugin, _node=None)
+
+        @property
+        def node(self) -> Any:
+            if self.__dict__["_node"] is None:
+                from omegaconf import OmegaConf
+
+                self.__dict__["_node"] = OmegaConf.create(
+                    _schema_node(self.__dict__["_kind"], self.__dict__["_plugin"]))
+            return self.__dict__["_node"]
+
+        @node.setter
+        def node(self, value: Any) -> None:
+            self.__dict__["_node"] = value
+
+    return LazyConfigNode
 
 
 def _register_plugin_configs() -> None:
@@ -86,30 +130,30 @@ def _register_plugin_configs() -> None:
       same node, so that ``kind=name`` selects them.
     The nodes are plain (untyped) mappings: values are checked when the job validates its
     config (``registry.validate_params``), with errors that name the key and what is allowed.
-    """
-    import dataclasses
 
+    **Lazily:** what is stored is every plugin's *name* (from the entry points: no import);
+    a node is built, importing its plugin's module, only when Hydra loads it, that is for the
+    options a job selects. Building every node at each job start imported every plugin
+    module (the elastica backend, SciPy's optimizer, ...): about 1 s of CPU per job.
+    Plugins registered later (``registry.register``) are stored at the next call."""
     from hydra.core.config_store import ConfigStore
 
-    global _configs_registered
-    if _configs_registered:
-        return
-    _configs_registered = True
-    cs = ConfigStore.instance()
+    node_cls = _lazy_config_node()
+    repo = ConfigStore.instance().repo
     root = Path(str(resources.files("rodexp.conf"))).resolve()
     for kind in GROUPS:
         for name in registry.available(kind):
-            try:
-                schema = registry.config_schema(kind, name)
-            except registry.RegistryError as exc:
-                print(f"[rodexp] warning: {exc}", file=sys.stderr)
+            if (kind, name) in _stored:
                 continue
-            node: dict[str, Any] = {"name": name}
-            if schema is not None:
-                node.update(dataclasses.asdict(schema()))  # 1 ms for all, structured: 100
-            cs.store(group=f"schema/{kind}", name=name, node=node)
+            _stored.add((kind, name))
+            groups = [f"schema/{kind}"]
             if not (root / kind / f"{name}.yaml").exists():
-                cs.store(group=kind, name=name, node=node)
+                groups.append(kind)
+            for group in groups:
+                d = repo
+                for part in group.split("/"):
+                    d = d.setdefault(part, {})
+                d[f"{name}.yaml"] = node_cls(kind, name, f"{name}.yaml", group)
 
 
 def top_level_keys() -> list[str]:

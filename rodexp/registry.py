@@ -90,8 +90,9 @@ def _discover() -> dict[str, dict[str, PluginSpec]]:
     global _entry_point_cache
     if _entry_point_cache is None:
         found: dict[str, dict[str, PluginSpec]] = {k: {} for k in KINDS}
+        installed = entry_points()  # one pass over the distributions (not one per kind)
         for kind in KINDS:
-            for ep in entry_points(group=ENTRY_POINT_PREFIX + kind):
+            for ep in installed.select(group=ENTRY_POINT_PREFIX + kind):
                 dist = getattr(ep, "dist", None)
                 dist_name = getattr(dist, "name", "?") if dist is not None else "?"
                 found[kind][ep.name] = PluginSpec(

@@ -155,6 +155,49 @@ def test_schema_nodes_are_the_dataclass_defaults():
             assert _same(OmegaConf.to_container(node), expected), (group, name)
 
 
+def test_composing_imports_only_the_selected_plugins():
+    """The schema nodes are built when Hydra loads them: composing the default config
+    imports the selected plugins' modules and no other (not the elastica backend, not the
+    other estimators, not SciPy's optimizer that bench_sim's paper fit uses)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from hydra import compose, initialize_config_dir\n"
+        "from rodexp import cli\n"
+        "with initialize_config_dir(config_dir=cli.conf_dir(), version_base='1.3'):\n"
+        "    cfg = compose(config_name='config', overrides=['estimator=sr1'])\n"
+        "cli.validate(cfg)\n"
+        "mods = sorted(m for m in sys.modules if m.startswith('rodexp.plugins.') and\n"
+        "              m.count('.') >= 3)\n"
+        "print(cfg.estimator.name, 'scipy.optimize' in sys.modules, *mods)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out[:2] == ["sr1", "False"], out
+    loaded = set(out[2:])
+    assert not any("elastica" in m or "bench" in m or "landscape" in m for m in loaded), loaded
+    assert "rodexp.plugins.tasks.deform" in loaded
+    assert "rodexp.plugins.tasks.generate" not in loaded
+
+
+def test_a_broken_plugin_fails_only_when_selected(capsys):
+    """A registered plugin whose module cannot be imported does not break other jobs; chosen,
+    it fails validation with the loader's error (and a warning while composing)."""
+    registry.register("controller", "broken_ctrl", "rodexp.no_such_module:Thing")
+    try:
+        cli.conf_dir()  # stores the new name
+        cli.validate(_compose([]))
+        assert "broken_ctrl" not in capsys.readouterr().err
+        cfg = _compose(["controller=broken_ctrl"])
+        assert "could not be loaded" in capsys.readouterr().err
+        with pytest.raises(registry.RegistryError, match="could not be loaded from"):
+            cli.validate(cfg)
+    finally:
+        registry.unregister("controller", "broken_ctrl")
+
+
 @pytest.mark.parametrize("experiment", sorted(p.stem for p in (CONF / "experiment").glob("*.yaml")))
 def test_experiment_presets_compose(experiment):
     cfg = _compose([f"+experiment={experiment}"])
