@@ -14,7 +14,7 @@ records its environment (:func:`record`, called by :func:`rodexp.tracking.start_
 * the tag ``rodexp.versions`` (one line: ``python=3.11.2 numpy=2.4.6 torch=2.13.0 ...
   blas=openblas-0.3.29-Haswell``) and ``rodexp.git_commit``, to filter runs in MLflow.
 
-The package list is read once per process (``importlib.metadata``, about 0.2 s).
+The package list is read once per process, from the metadata folders' names (a few ms).
 """
 
 from __future__ import annotations
@@ -44,12 +44,36 @@ def _canonical(name: str) -> str:
 @functools.lru_cache(maxsize=1)
 def installed() -> dict[str, str]:
     """Every installed distribution: canonical name -> version (first one found on the path,
-    as ``import`` would find it)."""
+    as ``import`` would find it).
+
+    Read from the metadata folders' names (``<name>-<version>.dist-info``, which the wheel
+    format defines), one directory listing per path entry; a folder whose name does not
+    carry the version (an ``<name>.egg-info``) has its metadata file read. Reading every
+    distribution's metadata file costs about 0.2 s of CPU per job (170 distributions)."""
     out: dict[str, str] = {}
-    for dist in metadata.distributions():
-        name = dist.metadata.get("Name")
-        if name and _canonical(name) not in out:
-            out[_canonical(name)] = dist.version
+    for entry in sys.path:
+        try:
+            names = os.listdir(entry or ".")
+        except OSError:
+            continue
+        for folder in names:
+            for suffix in (".dist-info", ".egg-info"):
+                if folder.endswith(suffix):
+                    break
+            else:
+                continue
+            stem = folder[: -len(suffix)]
+            name, _, version = stem.partition("-")
+            if suffix == ".egg-info":
+                version = version.split("-py", 1)[0]
+            if not version:
+                try:
+                    dist = metadata.PathDistribution(Path(entry or ".") / folder)
+                    name, version = dist.metadata.get("Name") or "", dist.version
+                except Exception:  # noqa: BLE001 - an unreadable folder is not a distribution
+                    continue
+            if name and version and _canonical(name) not in out:
+                out[_canonical(name)] = version
     return dict(sorted(out.items()))
 
 

@@ -77,3 +77,31 @@ def test_requirements_text_is_a_constraints_file():
                                    [{"user_api": "blas", "internal_api": "openblas",
                                      "version": "0.3.30", "architecture": "Haswell"}])
     assert tag.endswith("numpy=2.4.6 torch=2.13.0+cpu blas=openblas-0.3.30-Haswell")
+
+
+def test_installed_packages_from_folder_names_are_the_metadata_files():
+    """``installed()`` reads names and versions from the metadata folders' names; they are
+    what each distribution's own metadata file says (first found on the path wins)."""
+    expected: dict[str, str] = {}
+    for dist in metadata.distributions():
+        name = dist.metadata.get("Name")
+        if name and environment._canonical(name) not in expected:
+            expected[environment._canonical(name)] = dist.version
+    got = environment.installed()
+    assert got == dict(sorted(expected.items()))
+    assert {"numpy", "mlflow", "hydra-core", "rodexp"} <= set(got)
+
+
+def test_an_egg_info_without_version_in_its_name_is_read_from_its_metadata(tmp_path,
+                                                                          monkeypatch):
+    (tmp_path / "legacy_pkg.egg-info").mkdir()
+    (tmp_path / "legacy_pkg.egg-info" / "PKG-INFO").write_text(
+        "Metadata-Version: 1.1\nName: Legacy.Pkg\nVersion: 0.3.1\n")
+    (tmp_path / "Other_Thing-2.0+local.dist-info").mkdir()
+    (tmp_path / "not-a-dist.txt").write_text("")
+    monkeypatch.setattr("sys.path", [str(tmp_path)])
+    environment.installed.cache_clear()
+    try:
+        assert environment.installed() == {"legacy-pkg": "0.3.1", "other-thing": "2.0+local"}
+    finally:
+        environment.installed.cache_clear()
