@@ -11,19 +11,32 @@ every limit checked exactly, tightening the distance rows where the first solve'
 curves past a distance limit. The default solver is quadprog (Goldfarb-Idnani dual active
 set, dense; about 15 us at q = 6 with 14 limits), called directly; any other solver that
 qpsolvers knows (``clarabel``, ``osqp``, ...) can be named instead.
+
+Warm start (``warm``, an :class:`ActiveSet`; the constrained MPC passes its own): a loop
+solves nearly the same QP every step, and its active limits rarely change from one step to
+the next. Each solve first guesses the active rows (those of the previous solve at the same
+round of :func:`solve_within`; none at the start), solves the equality-constrained KKT
+system for them and accepts the result only when it is provably the QP's minimiser
+(:func:`_active_set_solve` says when); otherwise the named solver solves it and its active
+rows become the next guess. An accepted guess skips the solver, and the result is the
+solver's up to the rounding of the two solves.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from scipy.linalg import lapack as _lapack
 
 from rodexp.interfaces import StepConstraints
 
-__all__ = ["solve_qp", "solve_within", "project", "SOLVERS"]
+__all__ = ["solve_qp", "solve_within", "project", "ActiveSet", "SOLVERS"]
 
 SOLVERS = ("quadprog", "clarabel", "osqp", "cvxopt", "daqp", "highs", "piqp", "proxqp")
 
 _EYE: dict[int, np.ndarray] = {}
+_ROUNDS = 4  # QP solves per solve_within at most
 
 
 def _eye(q: int) -> np.ndarray:
@@ -33,10 +46,11 @@ def _eye(q: int) -> np.ndarray:
     return e
 
 
-def _quadprog(P, c, lower, upper, A, b) -> np.ndarray | None:
+def _quadprog(P, c, lower, upper, A, b) -> tuple[np.ndarray | None, tuple[int, ...]]:
     """quadprog: min 1/2 x^T G x - a^T x  s.t.  C^T x >= b. Its Cholesky factorisation can
     fail on a P that is positive definite but badly scaled (a Jacobian in pixels next to a
-    small Q): then the problem is scaled to a unit diagonal and given a small ridge."""
+    small Q): then the problem is scaled to a unit diagonal and given a small ridge.
+    Returns (u or None, the active rows in :class:`ActiveSet`'s numbering)."""
     import quadprog
 
     q = c.size
@@ -44,37 +58,180 @@ def _quadprog(P, c, lower, upper, A, b) -> np.ndarray | None:
     Ct = np.concatenate([eye, -eye, -A.T], axis=1)  # C^T x >= b  <=>  the limits
     bb = np.concatenate([lower, -upper, -b])
     try:
-        return quadprog.solve_qp(P, c, Ct, bb, 0)[0]
+        out = quadprog.solve_qp(P, c, Ct, bb, 0)
+        return out[0], _rows_of(out[5])
     except ValueError as exc:
         if "positive definite" not in str(exc):
-            return None  # no feasible point
+            return None, ()  # no feasible point
     d = np.sqrt(np.maximum(np.diag(P), 1e-300))
     Ps = P / np.outer(d, d)
     Cs = Ct / d[:, None]
     for ridge in (0.0, 1e-12, 1e-9, 1e-6):
         try:
-            return quadprog.solve_qp(Ps + ridge * eye, c / d, Cs, bb, 0)[0] / d
+            out = quadprog.solve_qp(Ps + ridge * eye, c / d, Cs, bb, 0)
+            return out[0] / d, _rows_of(out[5])
         except ValueError as exc:
             if "positive definite" not in str(exc):
-                return None
-    return None
+                return None, ()
+    return None, ()
+
+
+def _rows_of(iact: np.ndarray) -> tuple[int, ...]:
+    """quadprog's active constraints (1-based, its order [lower, upper, rows]) as row
+    numbers of :class:`ActiveSet`."""
+    return tuple(sorted(int(i) - 1 for i in iact.tolist() if i > 0))
+
+
+class ActiveSet:
+    """The warm start of :func:`solve_qp` / :func:`solve_within`: the QP rows active at the
+    last solution of each round, tried first at the next solve of the same round.
+
+    The QP's rows ``G u <= h`` are numbered: ``0 .. q-1`` the bounds ``u >= lower``,
+    ``q .. 2q-1`` the bounds ``u <= upper``, ``2q ..`` the rows ``A u <= b`` of
+    :meth:`~rodexp.interfaces.StepConstraints.linear` in their order (the numbering
+    quadprog's ``iact`` uses). ``rows[k]``: the guess for round k (empty at the start);
+    ``n_solves``: solves that tried a guess; ``n_accepted``: those the guess solved (the
+    solver was skipped).
+    """
+
+    __slots__ = ("rows", "n_solves", "n_accepted")
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[int, ...]] = [()] * _ROUNDS
+        self.n_solves = 0
+        self.n_accepted = 0
+
+    @property
+    def accept_rate(self) -> float:
+        """n_accepted / n_solves (nan before the first solve)."""
+        return self.n_accepted / self.n_solves if self.n_solves else float("nan")
+
+    def __repr__(self) -> str:
+        return (f"ActiveSet(rows={self.rows!r}, n_solves={self.n_solves}, "
+                f"n_accepted={self.n_accepted})")
+
+
+def _active_set_solve(P, c, lower, upper, A, b, rows: tuple[int, ...], tries: int = 2
+                      ) -> tuple[np.ndarray | None, tuple[int, ...]]:
+    """The minimiser of ``1/2 u^T P u - c^T u`` s.t. ``G u <= h`` (the rows of
+    :class:`ActiveSet`: ``lower <= u <= upper``, ``A u <= b``), found from the guess
+    ``rows`` of its active set W, or None when the guess (and ``tries - 1`` corrections of
+    it) cannot be shown to give it. P (q, q) symmetric. Returns (u or None, the last W).
+
+    For a W, with the Cholesky factor of P (LAPACK potrf, once; potrs per W) and
+    ``G_W`` (w, q) its rows::
+
+        u0 = P^-1 c,  X = P^-1 G_W^T,  (G_W X) lam = G_W u0 - h_W,  u = u0 - X lam
+
+    the KKT system of the equality-constrained problem: ``P u - c + G_W^T lam = 0`` and
+    ``G_W u = h_W``. The result is accepted only when
+
+    1. P is positive definite as factorised (potrf succeeds) and ``G_W X`` (w, w) is
+       regular (the rows of W independent);
+    2. dual feasibility: every multiplier ``lam_j >= 0`` (no tolerance);
+    3. primal feasibility: every row outside W holds, ``G_i u <= h_i`` (no tolerance; the
+       rows of W hold with equality by construction).
+
+    Then (u, lam) satisfies the KKT conditions of the QP: stationarity and the active rows
+    to the rounding of the triangular solves (relative error about eps cond(P)), the signs
+    and the inactive rows exactly as computed. For a convex QP the KKT conditions are
+    sufficient, and P > 0 makes the minimiser unique: u is THE minimiser, the point any
+    exact solver (quadprog) returns, to the accuracy of the solves (about 1e-15 relative for
+    a well-conditioned P; up to 5e-10 measured where J^T J is rank-deficient and only Q
+    keeps P regular). A degenerate problem (a multiplier or an inactive row's slack zero to
+    rounding) may fail 2. or 3. and go to the solver: that costs time, never accuracy.
+
+    A W that fails is corrected as in a primal-dual active-set step (Hintermueller, Ito &
+    Kunisch 2002): the rows with a negative multiplier leave it, the violated rows join it.
+    That only chooses the next guess; what is accepted is checked as above.
+    """
+    q = c.size
+    L, info = _lapack.dpotrf(P, lower=1, clean=0)
+    if info != 0:
+        return None, rows
+    lo, up = lower.tolist(), upper.tolist()
+    m = A.shape[0]
+    bl = b.tolist() if m else []
+    W, seen = rows, set()
+    for _ in range(tries):
+        seen.add(W)
+        w = len(W)
+        if w == 0:
+            u, info = _lapack.dpotrs(L, c, lower=1)
+            neg: tuple[int, ...] = ()
+        elif w > q:  # more active rows than unknowns: dependent
+            return None, W
+        else:
+            Gw, hw = np.zeros((w, q)), [0.0] * w
+            for j, i in enumerate(W):
+                if i < q:
+                    Gw[j, i], hw[j] = -1.0, -lo[i]
+                elif i < 2 * q:
+                    Gw[j, i - q], hw[j] = 1.0, up[i - q]
+                else:
+                    Gw[j], hw[j] = A[i - 2 * q], bl[i - 2 * q]
+            R = np.empty((q, w + 1), order="F")
+            R[:, 0], R[:, 1:] = c, Gw.T
+            X, info = _lapack.dpotrs(L, R, lower=1)
+            u0, X = X[:, 0], X[:, 1:]
+            S, r = Gw.dot(X), Gw.dot(u0) - hw
+            if w == 1:
+                lam = r / S[0]
+            else:
+                _, _, lam, info = _lapack.dgesv(S, r)
+            u = u0 - X.dot(lam)
+            neg = tuple(i for i, x in zip(W, lam.tolist(), strict=True) if not x >= 0.0)
+        if info != 0:
+            return None, W
+        ul = u.tolist()
+        if not math.isfinite(sum(ul)):
+            return None, W
+        # the rows' values G_i u - h_i, as NumPy would compute them (lower - u, u - upper)
+        viol = [i for i in range(q) if lo[i] - ul[i] > 0.0 and i not in W]
+        viol += [q + i for i in range(q) if ul[i] - up[i] > 0.0 and q + i not in W]
+        if m:
+            viol += [2 * q + k for k, x in enumerate((A.dot(u) - b).tolist())
+                     if x > 0.0 and 2 * q + k not in W]
+        if not neg and not viol:
+            return u, W
+        W = tuple(sorted(set(W).difference(neg).union(viol)))
+        if W in seen:
+            break
+    return None, W
 
 
 def solve_qp(P: np.ndarray, c: np.ndarray, cons: StepConstraints, solver: str = "quadprog",
-             t: float | None = None, box: np.ndarray | None = None) -> np.ndarray | None:
+             t: float | None = None, box: np.ndarray | None = None,
+             warm: ActiveSet | None = None, round_: int = 0) -> np.ndarray | None:
     """The minimiser u (q,) with the limits as linear rows (distance rows for steps that
     change the distance vector by at most ``t``; None: the largest step within max_step),
     and within ``+-box`` (q,) per DOF if given; None when the rows leave no feasible u (or
-    the solver fails)."""
+    the solver fails). With ``warm`` (:class:`ActiveSet`), its guess for round ``round_``
+    is tried first (module docstring) and the solver's active rows replace it when the
+    solver is needed."""
     P = np.asarray(P, dtype=float)
-    P = 0.5 * (P + P.T)
-    c = np.asarray(c, dtype=float)
+    return _solve_qp(0.5 * (P + P.T), np.asarray(c, dtype=float), cons, solver, t, box,
+                     warm, round_)
+
+
+def _solve_qp(P, c, cons, solver, t, box, warm, round_):
+    """:func:`solve_qp` with P symmetric and P, c float arrays."""
     lower, upper = cons.lower, cons.upper
     if box is not None:
         lower, upper = np.maximum(lower, -box), np.minimum(upper, box)
     A, b = cons.linear(t)
+    if warm is not None:
+        warm.n_solves += 1
+        u, rows = _active_set_solve(P, c, lower, upper, A, b, warm.rows[round_])
+        if u is not None:
+            warm.n_accepted += 1
+            warm.rows[round_] = rows
+            return u
     if solver == "quadprog":
-        return _quadprog(P, c, lower, upper, A, b)
+        u, rows = _quadprog(P, c, lower, upper, A, b)
+        if warm is not None and u is not None:
+            warm.rows[round_] = rows
+        return u
     import qpsolvers
 
     if solver not in qpsolvers.available_solvers:
@@ -90,16 +247,32 @@ def solve_qp(P: np.ndarray, c: np.ndarray, cons: StepConstraints, solver: str = 
 
         P, G = sparse.csc_matrix(P), sparse.csc_matrix(G)
     x = qpsolvers.solve_qp(P, -c, G, h, solver=solver)
-    return None if x is None else np.asarray(x, dtype=float)
+    if x is None:
+        return None
+    x = np.asarray(x, dtype=float)
+    if warm is not None:  # the rows this solver's (inexact) solution holds with equality
+        slack = np.concatenate([x - lower, upper - x, b - A.dot(x)])
+        scale = 1.0 + np.abs(np.concatenate([lower, upper, b]))
+        warm.rows[round_] = tuple(np.flatnonzero(slack <= 1e-7 * scale).tolist())
+    return x
 
 
 def _scaled(u: np.ndarray, max_step: np.ndarray) -> np.ndarray:
-    worst = float(np.max(np.abs(u) / max_step)) if u.size else 0.0
+    """u divided by its worst ratio ``max_i |u_i| / max_step_i`` when that is above 1."""
+    try:  # Python floats: the same divisions and maximum, without NumPy's per-call cost
+        ratios = [abs(x) / m for x, m in zip(u.tolist(), max_step.tolist(), strict=True)]
+    except (ZeroDivisionError, ValueError):
+        ratios = None
+    if ratios is not None and math.isfinite(sum(ratios)):
+        worst = max(ratios) if ratios else 0.0
+    else:  # zero, NaN or inf limits or steps: NumPy's rules, as always
+        worst = float(np.max(np.abs(u) / max_step)) if u.size else 0.0
     return u / worst if worst > 1.0 else u
 
 
 def solve_within(P: np.ndarray, c: np.ndarray, cons: StepConstraints,
-                 solver: str = "quadprog", tol: float = 1e-12) -> np.ndarray | None:
+                 solver: str = "quadprog", tol: float = 1e-12,
+                 warm: ActiveSet | None = None) -> np.ndarray | None:
     """The QP step within the limits, scaled down to ``cons.max_step`` with its direction
     kept; every limit holds exactly (:meth:`StepConstraints.violation` <= ``tol``).
 
@@ -110,11 +283,14 @@ def solve_within(P: np.ndarray, c: np.ndarray, cons: StepConstraints,
        with the per-step box among the bounds.
     3. If a limit is still broken, the step is shortened along its direction until none is
        (or, where staying put breaks one, until it is broken least).
-    None when the linear rows leave no feasible step at all.
+    None when the linear rows leave no feasible step at all. ``warm``: the warm start of
+    every round's solve (:class:`ActiveSet`, module docstring).
     """
+    P = np.asarray(P, dtype=float)
+    P, c = 0.5 * (P + P.T), np.asarray(c, dtype=float)
     t, box, u = 0.0, None, None
-    for _ in range(4):
-        v = solve_qp(P, c, cons, solver, t=t, box=box)
+    for k in range(_ROUNDS):
+        v = _solve_qp(P, c, cons, solver, t, box, warm, k)
         if v is None:
             return u
         u = _scaled(np.asarray(v, dtype=float), cons.max_step)

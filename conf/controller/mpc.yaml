@@ -7,3 +7,4 @@ defaults:
 
 # constraints: qp: workspace, angle and stretch limits inside the controller | none: the paper's
 # solver: the QP solver (any qpsolvers name: clarabel, osqp, ...)
+# warm_start: true: the previous command's active limits first, proven optimal or solved by solver; false: solver alone

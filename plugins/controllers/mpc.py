@@ -41,6 +41,14 @@ Limits (``constraints``):
   one step of a limit); every limit holds exactly for the step returned, for any step
   limit (also 1 m steps that never bind). When the limits leave no feasible step (or the
   solver fails), the unconstrained step is projected onto them.
+  ``warm_start`` (default true): each QP first tries the limits that were active at the
+  previous command (an :class:`~rodexp.qp.ActiveSet` kept by the controller, none at the
+  start) and accepts that solution only when the KKT conditions prove it the QP's unique
+  minimiser (``rodexp.qp._active_set_solve`` gives the conditions); otherwise ``solver``
+  solves it. The commands are the solver's up to rounding (about 1e-16 relative, 1e-10
+  where J^T J is rank-deficient), at a fraction of the cost when the active limits change
+  rarely, as in a servo loop. ``warm_start=false``: ``solver`` alone, for side-by-side
+  comparison. ``active_`` holds the guess and the counts (``n_solves``, ``n_accepted``).
 - ``none``: the paper's unconstrained closed form below; the loop saturates and the backend
   clips (or refuses) what leaves its feasible set. This is the paper's variant, kept for
   side-by-side tables (``controller.constraints=none``).
@@ -57,6 +65,7 @@ import numpy as np
 from scipy.linalg import lapack as _lapack
 
 from rodexp.interfaces import Plugin, StepConstraints
+from rodexp.qp import ActiveSet, project, solve_within
 
 FORMS = ("discrete", "integral", "paper")
 CONSTRAINTS = ("qp", "none")
@@ -121,17 +130,25 @@ def _check(s, s_star, J):
     s = np.asarray(s, dtype=float).reshape(-1)
     s_star = np.asarray(s_star, dtype=float).reshape(-1)
     J = np.asarray(J, dtype=float)
+    _check_shapes(s, s_star, J)
     # a finite sum means finite entries (inf and NaN propagate); test one by one otherwise
-    finite = math.isfinite(float(J.sum()) + float(s.sum()) + float(s_star.sum())) or (
-        np.isfinite(J).all() and np.isfinite(s).all() and np.isfinite(s_star).all()
-    )
+    finite = math.isfinite(float(J.sum()) + float(s.sum()) + float(s_star.sum()))
     if not finite:
-        raise ValueError("controller input is not finite (NaN or inf in s, s_star or J)")
+        _check_finite(s, s_star, J)
+    return s, s_star, J
+
+
+def _check_shapes(s, s_star, J) -> None:
     if J.ndim != 2 or J.shape[0] != s.shape[0] or s_star.shape != s.shape:
         raise ValueError(
             f"shapes do not match: s {s.shape}, s_star {s_star.shape}, J {J.shape} (need (p, q))"
         )
-    return s, s_star, J
+
+
+def _check_finite(s, s_star, J) -> None:
+    """Raise ValueError unless every entry is finite (the test one by one)."""
+    if not (np.isfinite(J).all() and np.isfinite(s).all() and np.isfinite(s_star).all()):
+        raise ValueError("controller input is not finite (NaN or inf in s, s_star or J)")
 
 
 @dataclass
@@ -139,7 +156,8 @@ class MPCConfig:
     """H: prediction horizon (steps). alpha: discount in (0, 1]. rho: rate of the reference
     trajectory s_ref(w) = s* - exp(-rho w) e. Q = q_weight * I, or diag(Q_diag) if given
     (length q). form: discrete | integral | paper; constraints: qp | none; solver: the QP
-    solver for constraints=qp (see the module docstring)."""
+    solver for constraints=qp; warm_start: try the previous command's active limits first,
+    ``solver`` only when they do not give the minimiser (see the module docstring)."""
 
     H: int = 4
     alpha: float = 1.0
@@ -149,6 +167,7 @@ class MPCConfig:
     form: str = "discrete"
     constraints: str = "qp"
     solver: str = "quadprog"
+    warm_start: bool = True
 
     def validate(self) -> None:
         if self.form not in FORMS:
@@ -198,15 +217,27 @@ class MPC(Plugin):
 
     def command(self, s: np.ndarray, s_star: np.ndarray, J: np.ndarray,
                 constraints: StepConstraints | None = None) -> np.ndarray:
-        s, s_star, J = _check(s, s_star, J)
-        e = s_star - s
         A, B = self.coef_ if getattr(self, "coef_", None) is not None else self._coefficients()
-        Q = self._Q(J.shape[1])
         if self.cfg.form == "paper":
+            s, s_star, J = _check(s, s_star, J)
+            Q = self._Q(J.shape[1])
             M = A * J + np.linalg.pinv(J.T) @ Q
-            return np.linalg.pinv(M) @ (B * e)
+            return np.linalg.pinv(M) @ (B * (s_star - s))
+        s = np.asarray(s, dtype=float).reshape(-1)
+        s_star = np.asarray(s_star, dtype=float).reshape(-1)
+        J = np.asarray(J, dtype=float)
+        _check_shapes(s, s_star, J)
+        e = s_star - s
+        Q = self._Q(J.shape[1])
         JT = J.T
-        lhs, rhs = A * (JT @ J) + Q, B * (JT @ e)
+        # the same products as A * (J^T @ J) + Q and B * (J^T @ e) (.dot: the same BLAS
+        # calls, less overhead on these tiny arrays)
+        lhs, rhs = A * JT.dot(J) + Q, B * JT.dot(e)
+        # finite input gives a finite lhs diagonal (J's column norms) and rhs (a NaN or inf
+        # in J or e reaches every entry of J^T e it touches): two sums of squares; one by
+        # one only when these are not finite (NaN, inf or overflow)
+        if not (math.isfinite(float(np.vdot(J, J)) + float(rhs.dot(rhs))) and rhs.size):
+            _check_finite(s, s_star, J)
         if constraints is not None and self.cfg.constraints == "qp":
             return self._constrained(lhs, rhs, constraints)
         return self._solve(lhs, rhs)
@@ -215,9 +246,12 @@ class MPC(Plugin):
                      cons: StepConstraints) -> np.ndarray:
         """The QP step within the limits, scaled to the per-step limits
         (:func:`rodexp.qp.solve_within`; see the module docstring)."""
-        from rodexp.qp import project, solve_within
-
-        u = solve_within(lhs, rhs, cons, self.cfg.solver)
+        warm = None
+        if self.cfg.warm_start:
+            warm = getattr(self, "active_", None)
+            if warm is None:
+                warm = self.active_ = ActiveSet()
+        u = solve_within(lhs, rhs, cons, self.cfg.solver, warm=warm)
         if u is None:  # the limits' rows leave no feasible step, or the solver failed:
             # the unconstrained step, projected onto the limits (the nearest feasible one)
             u = project(self._solve(lhs, rhs), cons)
