@@ -151,47 +151,66 @@ def _active_set_solve(P, c, lower, upper, A, b, rows: tuple[int, ...], tries: in
         return None, rows
     lo, up = lower.tolist(), upper.tolist()
     m = A.shape[0]
-    bl = b.tolist() if m else []
-    W, seen = rows, set()
+    Al, bl = (A.tolist(), b.tolist()) if m else ([], [])
+    # a guess made for other rows (a distance with no rows at |d| = 0, another q) is cut
+    W, seen = tuple(i for i in rows if i < 2 * q + m), set()
+    u0 = None
     for _ in range(tries):
         seen.add(W)
         w = len(W)
+        if w > q:  # more active rows than unknowns: dependent
+            return None, W
         if w == 0:
-            u, info = _lapack.dpotrs(L, c, lower=1)
-            neg: tuple[int, ...] = ()
-        elif w > q:  # more active rows than unknowns: dependent
-            return None, W
+            if u0 is None:
+                u0, info = _lapack.dpotrs(L, c, lower=1)
+                if info != 0:
+                    return None, W
+            u, ul, neg = u0, u0.tolist(), ()
         else:
-            Gw, hw = np.zeros((w, q)), [0.0] * w
-            for j, i in enumerate(W):
+            # the right-hand sides [c, G_W^T] (q, 1 + w) and h_W
+            R = np.zeros((q, w + 1), order="F")
+            R[:, 0] = c
+            hw = []
+            for j, i in enumerate(W, start=1):
                 if i < q:
-                    Gw[j, i], hw[j] = -1.0, -lo[i]
+                    R[i, j] = -1.0
+                    hw.append(-lo[i])
                 elif i < 2 * q:
-                    Gw[j, i - q], hw[j] = 1.0, up[i - q]
+                    R[i - q, j] = 1.0
+                    hw.append(up[i - q])
                 else:
-                    Gw[j], hw[j] = A[i - 2 * q], bl[i - 2 * q]
-            R = np.empty((q, w + 1), order="F")
-            R[:, 0], R[:, 1:] = c, Gw.T
+                    R[:, j] = A[i - 2 * q]
+                    hw.append(bl[i - 2 * q])
             X, info = _lapack.dpotrs(L, R, lower=1)
-            u0, X = X[:, 0], X[:, 1:]
-            S, r = Gw.dot(X), Gw.dot(u0) - hw
-            if w == 1:
-                lam = r / S[0]
+            if info != 0:
+                return None, W
+            if w == 1:  # the usual case, in Python floats: one row, a scalar S
+                u0l, x = X.T.tolist()
+                gl = R[:, 1].tolist()
+                S = sum([a * b for a, b in zip(gl, x, strict=True)])
+                r = sum([a * b for a, b in zip(gl, u0l, strict=True)]) - hw[0]
+                lam = [r / S if S != 0.0 else math.nan]
+                ul = [a - lam[0] * b for a, b in zip(u0l, x, strict=True)]
+                u = np.array(ul)
             else:
-                _, _, lam, info = _lapack.dgesv(S, r)
-            u = u0 - X.dot(lam)
-            neg = tuple(i for i, x in zip(W, lam.tolist(), strict=True) if not x >= 0.0)
-        if info != 0:
-            return None, W
-        ul = u.tolist()
+                u0, Xw = X[:, 0], X[:, 1:]
+                Gw = R[:, 1:].T
+                _, _, lam_a, info = _lapack.dgesv(Gw.dot(Xw), Gw.dot(u0) - hw)
+                if info != 0:
+                    return None, W
+                lam = lam_a.tolist()
+                u = u0 - Xw.dot(lam_a)
+                ul = u.tolist()
+            neg = tuple(i for i, x in zip(W, lam, strict=True) if not x >= 0.0)
         if not math.isfinite(sum(ul)):
             return None, W
-        # the rows' values G_i u - h_i, as NumPy would compute them (lower - u, u - upper)
+        # the rows' values G_i u - h_i (lower - u, u - upper, A u - b)
         viol = [i for i in range(q) if lo[i] - ul[i] > 0.0 and i not in W]
         viol += [q + i for i in range(q) if ul[i] - up[i] > 0.0 and q + i not in W]
-        if m:
-            viol += [2 * q + k for k, x in enumerate((A.dot(u) - b).tolist())
-                     if x > 0.0 and 2 * q + k not in W]
+        for k in range(m):
+            if 2 * q + k not in W and sum([a * b for a, b in zip(Al[k], ul, strict=True)]
+                                          ) - bl[k] > 0.0:
+                viol.append(2 * q + k)
         if not neg and not viol:
             return u, W
         W = tuple(sorted(set(W).difference(neg).union(viol)))

@@ -109,3 +109,13 @@ def test_solve_qp_with_warm_start_keeps_an_infeasible_problem_infeasible():
         warm.rows[0] = guess
         assert solve_qp(np.eye(q), np.ones(q), cons, warm=warm) is None
     assert warm.n_accepted == 0
+
+
+def test_a_guess_for_other_rows_is_cut_not_an_error():
+    """The rows change between solves (a distance limit with |d| = 0 has no rows; another
+    q): indices beyond the rows are dropped from the guess."""
+    P, c = np.eye(2), np.array([0.5, 0.1])
+    lower, upper = np.full(2, -1.0), np.full(2, 1.0)
+    u, W = _active_set_solve(P, c, lower, upper, np.zeros((0, 2)), np.zeros(0), (12, 7))
+    np.testing.assert_allclose(u, c, rtol=0, atol=1e-15)
+    assert W == ()

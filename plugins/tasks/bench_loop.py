@@ -20,7 +20,11 @@
    ``update(u, y)`` followed by ``step_controller.command(s, s*, J)`` (with the limits of
    :func:`bench_constraints` when the controller keeps limits, as the servo loop passes
    them), timed together: ``step_us_<name>_<p>x<q>``, ``step_us_p90_<name>_<p>x<q>`` and
-   ``step_us_max_median``.
+   ``step_us_max_median``. A controller with a warm-started QP (the MPC's ``warm_start``)
+   also logs the fraction of its QP solves that the warm start solved (quadprog skipped):
+   ``warm_accept_command_<name>_limits_<p>x<q>`` and ``warm_accept_step_<name>_<p>x<q>``.
+   The commands of these benches are independent random errors, so the active limits
+   change from call to call more than in a servo loop (a harder case for the warm start).
 2. Recovery (``recovery: true``). For every estimator and every shape of
    ``recovery_shapes`` (4 x 2, 3 x 3, 4 x 6, 6 x 6): the contract suite's recovery rule
    (:func:`rodexp.plugins.estimators.benchmark.recovery_errors`, ``recovery_draws`` draws
@@ -190,6 +194,19 @@ def _step_times_us(make_est: Any, ctrl: Any, p: int, q: int, n: int, warmup: int
     return out
 
 
+def _warm_counts(ctrl: Any) -> tuple[int, int]:
+    """(n_solves, n_accepted) of a controller's warm start (``active_``; (0, 0) without)."""
+    warm = getattr(ctrl, "active_", None)
+    return (warm.n_solves, warm.n_accepted) if warm is not None else (0, 0)
+
+
+def _accept_rate(before: tuple[int, int], after: tuple[int, int]) -> float | None:
+    """The fraction of QP solves between two counts that the warm start solved; None when
+    the controller made none (no warm start, or no limits)."""
+    n = after[0] - before[0]
+    return (after[1] - before[1]) / n if n else None
+
+
 class BenchLoopTask(Plugin):
     """Cost of one estimator update and one controller command per shape (module docstring)."""
 
@@ -235,26 +252,33 @@ class BenchLoopTask(Plugin):
                              "median_us": float(np.median(t)),
                              "p90_us": float(np.percentile(t, 90))})
                 if getattr(ctrl, "accepts_constraints", False):  # with the backend's limits
+                    n0 = _warm_counts(ctrl)
                     t = _command_times_us(ctrl, p, q, c.n_commands, c.warmup, seed, True)
                     rows.append({"kind": "controller", "label": f"{label}_limits", "p": p,
                                  "q": q, "median_us": float(np.median(t)),
-                                 "p90_us": float(np.percentile(t, 90))})
+                                 "p90_us": float(np.percentile(t, 90)),
+                                 "warm_accept": _accept_rate(n0, _warm_counts(ctrl))})
         steps: list[dict[str, Any]] = []
         if c.step_controller:
             ctrl = registry.create("controller", c.step_controller)
             for label, (name, params) in ests.items():
                 for p, q in c.shapes:
                     make = functools.partial(registry.create, "estimator", name, **params)
+                    n0 = _warm_counts(ctrl)
                     t = _step_times_us(make, ctrl, p, q, c.n_updates, c.warmup, seed)
                     steps.append({"kind": "step", "label": label, "p": p, "q": q,
                                   "median_us": float(np.median(t)),
-                                  "p90_us": float(np.percentile(t, 90))})
+                                  "p90_us": float(np.percentile(t, 90)),
+                                  "warm_accept": _accept_rate(n0, _warm_counts(ctrl))})
         for r in rows + steps:
             tag = {"estimator": "update_us", "controller": "command_us", "step": "step_us"}[
                 r["kind"]]
             shape = f"{r['p']}x{r['q']}"
             metrics[f"{tag}_{r['label']}_{shape}"] = r["median_us"]
             metrics[f"{tag}_p90_{r['label']}_{shape}"] = r["p90_us"]
+            if r.get("warm_accept") is not None:
+                metrics[f"warm_accept_{tag.split('_')[0]}_{r['label']}_{shape}"] = r[
+                    "warm_accept"]
         for kind, tag in (("estimator", "update_us"), ("controller", "command_us"),
                           ("step", "step_us")):
             med = [r["median_us"] for r in rows + steps if r["kind"] == kind]

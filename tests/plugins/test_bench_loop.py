@@ -72,6 +72,21 @@ def test_bench_loop_writes_its_tables(tmp_path):
     assert not any(k.startswith("step_us") for k in m)
 
 
+def test_bench_loop_logs_how_often_the_warm_start_solves_the_qp(tmp_path):
+    """The MPC's warm start reports the fraction of QP solves it made (quadprog skipped);
+    the quadprog-only variant (warm_start=false) reports none."""
+    m = registry.create("task", "bench_loop", estimators=["r1"], controllers=["mpc"],
+                        n_updates=60, n_commands=60, warmup=0, recovery=False,
+                        shapes=[[4, 2], [6, 6]],
+                        variants={"mpc_qp": {"name": "mpc", "warm_start": False}}
+                        ).run(FakeCtx(tmp_path))
+    for shape in ("4x2", "6x6"):
+        assert 0.0 < m[f"warm_accept_command_mpc_limits_{shape}"] <= 1.0
+        assert 0.0 < m[f"warm_accept_step_r1_{shape}"] <= 1.0
+        assert m[f"command_us_mpc_qp_limits_{shape}"] > 0
+        assert f"warm_accept_command_mpc_qp_limits_{shape}" not in m
+
+
 def test_bench_loop_config_errors_name_the_problem():
     with pytest.raises(ValueError, match=r"shapes: every entry must be \[p, q\]"):
         registry.create("task", "bench_loop", shapes=[[4]])

@@ -182,3 +182,34 @@ def test_closed_form_stays_finite_on_entries_of_wildly_different_size(J):
         u = registry.create("controller", "mpc", constraints=constraints).command(
             np.zeros(p), np.ones(p), J)
         assert u.shape == (J.shape[1],) and np.all(np.isfinite(u))
+
+
+def test_warm_start_gives_quadprogs_commands_on_the_dual_arm_cell():
+    """The warm-started active set (the default) and quadprog alone (warm_start=false) give
+    the same command from the same inputs, to 1e-9 relative, along a servo run on the
+    dual-arm simulator pushed against its stretch limit; the warm start solves most QPs."""
+    from rodexp.plugins.backends.sim import SimBackend
+
+    b = SimBackend(layout="dual_arm")
+    obs = b.reset(seed=0)
+    warm = registry.create("controller", "mpc")
+    cold = registry.create("controller", "mpc", warm_start=False)
+    q = b.q
+    rng = np.random.default_rng(4)
+    J = rng.normal(size=(6, q))
+    s_star = 5.0 * rng.normal(size=6)  # far: the unscaled steps reach the limits
+    ms = np.where(np.asarray(b.dof_is_angular, bool), 0.1, 0.01)
+    s = np.zeros(6)
+    worst = 0.0
+    for _ in range(40):
+        cons = b.step_constraints(ms)
+        u = warm.command(s, s_star, J, constraints=cons)
+        v = cold.command(s, s_star, J, constraints=cons)
+        worst = max(worst, float(np.max(np.abs(u - v)) / max(np.max(np.abs(v)), 1e-300)))
+        assert cons.violation(u) <= 1e-12
+        obs = b.apply(u)
+        s = s + J @ u  # the linear model's features
+    assert worst < 1e-9
+    assert getattr(cold, "active_", None) is None
+    assert warm.active_.n_solves >= 40 and warm.active_.accept_rate > 0.5, warm.active_
+    assert obs.r.shape == (q,)
