@@ -37,6 +37,7 @@ SOLVERS = ("quadprog", "clarabel", "osqp", "cvxopt", "daqp", "highs", "piqp", "p
 
 _EYE: dict[int, np.ndarray] = {}
 _ROUNDS = 4  # QP solves per solve_within at most
+_TRIES = 2  # guesses per warm-started solve: the stored one and one correction
 
 
 def _eye(q: int) -> np.ndarray:
@@ -94,12 +95,26 @@ class ActiveSet:
     solver was skipped).
     """
 
-    __slots__ = ("rows", "n_solves", "n_accepted")
+    __slots__ = ("rows", "n_solves", "n_accepted", "misses", "n_skipped")
 
     def __init__(self) -> None:
         self.rows: list[tuple[int, ...]] = [()] * _ROUNDS
         self.n_solves = 0
         self.n_accepted = 0
+        self.misses = [0] * _ROUNDS  # guesses refused in a row, per round
+        self.n_skipped = 0
+
+    def worth_trying(self, round_: int) -> bool:
+        """Whether to try the guess of ``round_``: not after two refused in a row, except at
+        every fourth solve then (a guess costs about half a solver call here; when the
+        active limits change at every call, as for independent random commands, the
+        solver alone is cheaper). Counts the skipped solves in ``n_skipped``."""
+        m = self.misses[round_]
+        if m < 2 or m % 4 == 0:
+            return True
+        self.misses[round_] = m + 1
+        self.n_skipped += 1
+        return False
 
     @property
     def accept_rate(self) -> float:
@@ -111,7 +126,7 @@ class ActiveSet:
                 f"n_accepted={self.n_accepted})")
 
 
-def _active_set_solve(P, c, lower, upper, A, b, rows: tuple[int, ...], tries: int = 2
+def _active_set_solve(P, c, lower, upper, A, b, rows: tuple[int, ...], tries: int = 0
                       ) -> tuple[np.ndarray | None, tuple[int, ...]]:
     """The minimiser of ``1/2 u^T P u - c^T u`` s.t. ``G u <= h`` (the rows of
     :class:`ActiveSet`: ``lower <= u <= upper``, ``A u <= b``), found from the guess
@@ -146,6 +161,7 @@ def _active_set_solve(P, c, lower, upper, A, b, rows: tuple[int, ...], tries: in
     That only chooses the next guess; what is accepted is checked as above.
     """
     q = c.size
+    tries = tries or _TRIES
     L, info = _lapack.dpotrf(P, lower=1, clean=0)
     if info != 0:
         return None, rows
@@ -239,9 +255,10 @@ def _solve_qp(P, c, cons, solver, t, box, warm, round_):
     if box is not None:
         lower, upper = np.maximum(lower, -box), np.minimum(upper, box)
     A, b = cons.linear(t)
-    if warm is not None:
+    if warm is not None and warm.worth_trying(round_):
         warm.n_solves += 1
         u, rows = _active_set_solve(P, c, lower, upper, A, b, warm.rows[round_])
+        warm.misses[round_] = 0 if u is not None else warm.misses[round_] + 1
         if u is not None:
             warm.n_accepted += 1
             warm.rows[round_] = rows

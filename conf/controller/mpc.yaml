@@ -7,4 +7,5 @@ defaults:
 
 # constraints: qp: workspace, angle and stretch limits inside the controller | none: the paper's
 # solver: the QP solver (any qpsolvers name: clarabel, osqp, ...)
-# warm_start: true: the previous command's active limits first, proven optimal or solved by solver; false: solver alone
+# warm_start: false: solver alone (default) | true: the previous command's active limits first,
+#   kept when the KKT conditions prove them optimal (the same commands to rounding, not bit for bit)

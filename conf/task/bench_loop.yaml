@@ -13,4 +13,5 @@ defaults:
 # controllers: empty: every registered controller
 # variants: e.g. "++task.variants={sr1_tau0: {name: sr1, tau: 0.0}}": the previous SR1 beside
 # step_controller: the control step (update + this command); "" = not timed
+# step_params: its parameters, e.g. "++task.step_params={warm_start: true}"
 # seed: null: the run's seed

@@ -41,14 +41,20 @@ Limits (``constraints``):
   one step of a limit); every limit holds exactly for the step returned, for any step
   limit (also 1 m steps that never bind). When the limits leave no feasible step (or the
   solver fails), the unconstrained step is projected onto them.
-  ``warm_start`` (default true): each QP first tries the limits that were active at the
-  previous command (an :class:`~rodexp.qp.ActiveSet` kept by the controller, none at the
-  start) and accepts that solution only when the KKT conditions prove it the QP's unique
+  ``warm_start`` (default false; ``controller.warm_start=true``): each QP first tries the
+  limits that were active at the same round of the previous command (an
+  :class:`~rodexp.qp.ActiveSet` kept by the controller as ``active_``, none at the start)
+  and accepts that solution only when the KKT conditions prove it the QP's unique
   minimiser (``rodexp.qp._active_set_solve`` gives the conditions); otherwise ``solver``
-  solves it. The commands are the solver's up to rounding (about 1e-16 relative, 1e-10
-  where J^T J is rank-deficient), at a fraction of the cost when the active limits change
-  rarely, as in a servo loop. ``warm_start=false``: ``solver`` alone, for side-by-side
-  comparison. ``active_`` holds the guess and the counts (``n_solves``, ``n_accepted``).
+  solves it. The commands are the solver's up to rounding (about 1e-15 relative; up to
+  cond(lhs) eps, 1e-8 seen at cond 1e10, where J^T J is nearly rank-deficient), not
+  bit-identical, so a long servo run can drift apart as it does under a one-ulp change of
+  the input. Measured on recorded loop streams (this machine, CPU medians): the single-arm
+  Table 2 loop 73 -> 55 us per constrained command (every QP solved by the guess), the
+  dual-arm loop 82 -> 80 us (88 % solved by it, a worse p90); on bench_loop's independent
+  random commands at q = 6 it costs 10-15 % more (the guess, a few NumPy calls per active
+  row, is refused on most calls there and costs about as much as quadprog). Hence off by
+  default: the default path gives the solver's commands bit for bit.
 - ``none``: the paper's unconstrained closed form below; the loop saturates and the backend
   clips (or refuses) what leaves its feasible set. This is the paper's variant, kept for
   side-by-side tables (``controller.constraints=none``).
@@ -157,7 +163,8 @@ class MPCConfig:
     trajectory s_ref(w) = s* - exp(-rho w) e. Q = q_weight * I, or diag(Q_diag) if given
     (length q). form: discrete | integral | paper; constraints: qp | none; solver: the QP
     solver for constraints=qp; warm_start: try the previous command's active limits first,
-    ``solver`` only when they do not give the minimiser (see the module docstring)."""
+    ``solver`` only when they do not give the minimiser (not bit-identical to ``solver``;
+    see the module docstring)."""
 
     H: int = 4
     alpha: float = 1.0
@@ -167,7 +174,7 @@ class MPCConfig:
     form: str = "discrete"
     constraints: str = "qp"
     solver: str = "quadprog"
-    warm_start: bool = True
+    warm_start: bool = False
 
     def validate(self) -> None:
         if self.form not in FORMS:

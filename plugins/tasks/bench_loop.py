@@ -22,7 +22,8 @@
    them), timed together: ``step_us_<name>_<p>x<q>``, ``step_us_p90_<name>_<p>x<q>`` and
    ``step_us_max_median``. A controller with a warm-started QP (the MPC's ``warm_start``)
    also logs the fraction of its QP solves that the warm start solved (quadprog skipped):
-   ``warm_accept_command_<name>_limits_<p>x<q>`` and ``warm_accept_step_<name>_<p>x<q>``.
+   ``warm_accept_command_<name>_limits_<p>x<q>`` and ``warm_accept_step_<name>_<p>x<q>``
+   (``"++task.step_params={warm_start: true}"`` for the step's MPC).
    The commands of these benches are independent random errors, so the active limits
    change from call to call more than in a servo loop (a harder case for the warm start).
 2. Recovery (``recovery: true``). For every estimator and every shape of
@@ -66,8 +67,8 @@ class BenchLoopConfig:
     recovery: also run the recovery rule at ``recovery_shapes`` with ``recovery_draws``
     draws and tolerance ``recovery_tol``; variants: extra named configurations
     ``{label: {name: <plugin>, <param>: <value>, ...}}``; step_controller: the controller
-    of the control-step figure (update + command; empty: not timed); seed: None = the
-    run's seed."""
+    of the control-step figure (update + command; empty: not timed), step_params its
+    parameters (e.g. ``{warm_start: true}``); seed: None = the run's seed."""
 
     estimators: list[str] = field(default_factory=list)
     controllers: list[str] = field(default_factory=list)
@@ -83,6 +84,7 @@ class BenchLoopConfig:
     recovery_tol: float = 1e-2
     variants: dict[str, dict[str, Any]] = field(default_factory=dict)
     step_controller: str = "mpc"
+    step_params: dict[str, Any] = field(default_factory=dict)
     seed: int | None = None
 
     def validate(self) -> None:
@@ -260,7 +262,7 @@ class BenchLoopTask(Plugin):
                                  "warm_accept": _accept_rate(n0, _warm_counts(ctrl))})
         steps: list[dict[str, Any]] = []
         if c.step_controller:
-            ctrl = registry.create("controller", c.step_controller)
+            ctrl = registry.create("controller", c.step_controller, **dict(c.step_params))
             for label, (name, params) in ests.items():
                 for p, q in c.shapes:
                     make = functools.partial(registry.create, "estimator", name, **params)

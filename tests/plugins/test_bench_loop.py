@@ -73,18 +73,22 @@ def test_bench_loop_writes_its_tables(tmp_path):
 
 
 def test_bench_loop_logs_how_often_the_warm_start_solves_the_qp(tmp_path):
-    """The MPC's warm start reports the fraction of QP solves it made (quadprog skipped);
-    the quadprog-only variant (warm_start=false) reports none."""
+    """A warm-started MPC variant reports the fraction of QP solves its guess made
+    (quadprog skipped); the default MPC (quadprog alone) reports none."""
     m = registry.create("task", "bench_loop", estimators=["r1"], controllers=["mpc"],
                         n_updates=60, n_commands=60, warmup=0, recovery=False,
                         shapes=[[4, 2], [6, 6]],
-                        variants={"mpc_qp": {"name": "mpc", "warm_start": False}}
+                        variants={"mpc_warm": {"name": "mpc", "warm_start": True}}
                         ).run(FakeCtx(tmp_path))
     for shape in ("4x2", "6x6"):
-        assert 0.0 < m[f"warm_accept_command_mpc_limits_{shape}"] <= 1.0
-        assert 0.0 < m[f"warm_accept_step_r1_{shape}"] <= 1.0
-        assert m[f"command_us_mpc_qp_limits_{shape}"] > 0
-        assert f"warm_accept_command_mpc_qp_limits_{shape}" not in m
+        assert 0.0 < m[f"warm_accept_command_mpc_warm_limits_{shape}"] <= 1.0
+        assert m[f"command_us_mpc_warm_limits_{shape}"] > 0
+        assert f"warm_accept_command_mpc_limits_{shape}" not in m
+        assert f"warm_accept_step_r1_{shape}" not in m  # the step's controller: the default
+    m = registry.create("task", "bench_loop", estimators=["r1"], controllers=["pinv"],
+                        n_updates=60, n_commands=20, warmup=0, recovery=False,
+                        shapes=[[4, 2]], step_params={"warm_start": True}).run(FakeCtx(tmp_path))
+    assert 0.0 < m["warm_accept_step_r1_4x2"] <= 1.0
 
 
 def test_bench_loop_config_errors_name_the_problem():

@@ -185,15 +185,15 @@ def test_closed_form_stays_finite_on_entries_of_wildly_different_size(J):
 
 
 def test_warm_start_gives_quadprogs_commands_on_the_dual_arm_cell():
-    """The warm-started active set (the default) and quadprog alone (warm_start=false) give
+    """The warm-started active set (warm_start=true) and quadprog alone (the default) give
     the same command from the same inputs, to 1e-9 relative, along a servo run on the
     dual-arm simulator pushed against its stretch limit; the warm start solves most QPs."""
     from rodexp.plugins.backends.sim import SimBackend
 
     b = SimBackend(layout="dual_arm")
     obs = b.reset(seed=0)
-    warm = registry.create("controller", "mpc")
-    cold = registry.create("controller", "mpc", warm_start=False)
+    warm = registry.create("controller", "mpc", warm_start=True)
+    cold = registry.create("controller", "mpc")
     q = b.q
     rng = np.random.default_rng(4)
     J = rng.normal(size=(6, q))
