@@ -119,3 +119,29 @@ def test_a_guess_for_other_rows_is_cut_not_an_error():
     u, W = _active_set_solve(P, c, lower, upper, np.zeros((0, 2)), np.zeros(0), (12, 7))
     np.testing.assert_allclose(u, c, rtol=0, atol=1e-15)
     assert W == ()
+
+
+def test_after_two_refused_guesses_only_every_fourth_solve_tries_one():
+    """Independent random problems (the active rows change at every call): after two refused
+    guesses the solver is called directly, with a guess again at every fourth solve; the
+    results are the solver's either way."""
+    warm = ActiveSet()
+    tried = [warm.worth_trying(0) for _ in range(2)]
+    warm.misses[0] = 2
+    pattern = []
+    for _ in range(8):
+        ok = warm.worth_trying(0)
+        pattern.append(ok)
+        if ok:
+            warm.misses[0] += 1  # refused again
+    assert tried == [True, True]
+    assert pattern == [False, False, True, False, False, False, True, False]
+    assert warm.n_skipped == 6
+    rng = np.random.default_rng(9)
+    cons = _dual_arm_like(rng)
+    warm, q = ActiveSet(), 6
+    for _ in range(100):
+        R = rng.normal(size=(6, q))
+        P, c = 30.0 * R.T @ R + 1e-4 * np.eye(q), 3.0 * rng.normal(size=q)
+        assert _rel(solve_within(P, c, cons, warm=warm), solve_within(P, c, cons)) < 1e-9
+    assert warm.n_skipped > 0 and warm.n_solves + warm.n_skipped >= 100
