@@ -12,14 +12,17 @@ curves past a distance limit. The default solver is quadprog (Goldfarb-Idnani du
 set, dense; about 15 us at q = 6 with 14 limits), called directly; any other solver that
 qpsolvers knows (``clarabel``, ``osqp``, ...) can be named instead.
 
-Warm start (``warm``, an :class:`ActiveSet`; the constrained MPC passes its own): a loop
+Warm start (``warm``, an :class:`ActiveSet`; the constrained MPC passes its own with
+``warm_start=true``): a loop
 solves nearly the same QP every step, and its active limits rarely change from one step to
 the next. Each solve first guesses the active rows (those of the previous solve at the same
 round of :func:`solve_within`; none at the start), solves the equality-constrained KKT
 system for them and accepts the result only when it is provably the QP's minimiser
 (:func:`_active_set_solve` says when); otherwise the named solver solves it and its active
 rows become the next guess. An accepted guess skips the solver, and the result is the
-solver's up to the rounding of the two solves.
+solver's up to the rounding of the two solves (not bit for bit). In Python the guess costs
+about half a quadprog call with one active row and about a whole one with two or three, so
+it pays where the active rows persist (see the MPC's ``warm_start``).
 """
 
 from __future__ import annotations
@@ -47,34 +50,42 @@ def _eye(q: int) -> np.ndarray:
     return e
 
 
-def _quadprog(P, c, lower, upper, A, b) -> tuple[np.ndarray | None, tuple[int, ...]]:
+_BOX_CT: dict[int, np.ndarray] = {}
+
+
+def _quadprog(P, c, lower, upper, A, b) -> tuple[np.ndarray | None, np.ndarray]:
     """quadprog: min 1/2 x^T G x - a^T x  s.t.  C^T x >= b. Its Cholesky factorisation can
     fail on a P that is positive definite but badly scaled (a Jacobian in pixels next to a
     small Q): then the problem is scaled to a unit diagonal and given a small ridge.
-    Returns (u or None, the active rows in :class:`ActiveSet`'s numbering)."""
+    Returns (u or None, quadprog's ``iact``: see :func:`_rows_of`)."""
     import quadprog
 
     q = c.size
     eye = _eye(q)
-    Ct = np.concatenate([eye, -eye, -A.T], axis=1)  # C^T x >= b  <=>  the limits
+    box = _BOX_CT.get(q)
+    if box is None:
+        box = _BOX_CT[q] = np.concatenate([eye, -eye], axis=1)
+        box.flags.writeable = False
+    Ct = np.concatenate([box, -A.T], axis=1)  # C^T x >= b  <=>  the limits
     bb = np.concatenate([lower, -upper, -b])
+    none = np.zeros(0, dtype=np.int32)
     try:
         out = quadprog.solve_qp(P, c, Ct, bb, 0)
-        return out[0], _rows_of(out[5])
+        return out[0], out[5]
     except ValueError as exc:
         if "positive definite" not in str(exc):
-            return None, ()  # no feasible point
+            return None, none  # no feasible point
     d = np.sqrt(np.maximum(np.diag(P), 1e-300))
     Ps = P / np.outer(d, d)
     Cs = Ct / d[:, None]
     for ridge in (0.0, 1e-12, 1e-9, 1e-6):
         try:
             out = quadprog.solve_qp(Ps + ridge * eye, c / d, Cs, bb, 0)
-            return out[0] / d, _rows_of(out[5])
+            return out[0] / d, out[5]
         except ValueError as exc:
             if "positive definite" not in str(exc):
-                return None, ()
-    return None, ()
+                return None, none
+    return None, none
 
 
 def _rows_of(iact: np.ndarray) -> tuple[int, ...]:
@@ -264,9 +275,9 @@ def _solve_qp(P, c, cons, solver, t, box, warm, round_):
             warm.rows[round_] = rows
             return u
     if solver == "quadprog":
-        u, rows = _quadprog(P, c, lower, upper, A, b)
+        u, iact = _quadprog(P, c, lower, upper, A, b)
         if warm is not None and u is not None:
-            warm.rows[round_] = rows
+            warm.rows[round_] = _rows_of(iact)
         return u
     import qpsolvers
 

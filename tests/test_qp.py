@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from rodexp.interfaces import DistanceLimit, StepConstraints
-from rodexp.qp import ActiveSet, _active_set_solve, _quadprog, solve_qp, solve_within
+from rodexp.qp import ActiveSet, _active_set_solve, _quadprog, _rows_of, solve_qp, solve_within
 
 
 def _problem(rng, q, m):
@@ -29,7 +29,8 @@ def test_an_accepted_guess_is_quadprogs_minimiser_and_satisfies_kkt(q, m):
     n_acc = n_right = 0
     for _ in range(150):
         P, c, lower, upper, A, b = _problem(rng, q, m)
-        ref, rows = _quadprog(P, c, lower, upper, A, b)
+        ref, iact = _quadprog(P, c, lower, upper, A, b)
+        rows = _rows_of(iact)
         n_rows = 2 * q + m
         guesses = [rows, (), tuple(sorted(rng.choice(n_rows, size=rng.integers(1, 3),
                                                       replace=False).tolist()))]

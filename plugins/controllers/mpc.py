@@ -49,11 +49,12 @@ Limits (``constraints``):
   solves it. The commands are the solver's up to rounding (about 1e-15 relative; up to
   cond(lhs) eps, 1e-8 seen at cond 1e10, where J^T J is nearly rank-deficient), not
   bit-identical, so a long servo run can drift apart as it does under a one-ulp change of
-  the input. Measured on recorded loop streams (this machine, CPU medians): the single-arm
-  Table 2 loop 73 -> 55 us per constrained command (every QP solved by the guess), the
-  dual-arm loop 82 -> 80 us (88 % solved by it, a worse p90); on bench_loop's independent
-  random commands at q = 6 it costs 10-15 % more (the guess, a few NumPy calls per active
-  row, is refused on most calls there and costs about as much as quadprog). Hence off by
+  the input. Measured on recorded loop streams (issue 17; CPU medians, load 1.3-1.5,
+  quadprog alone -> warm start): the single-arm Table 2 loop 80-93 -> 63-76 us per
+  constrained command (every QP solved by the guess), the dual-arm loop 87-90 -> 87-94 us
+  (92 % solved by it, a worse p90); on bench_loop's independent random commands at q = 6
+  it costs 10-15 % more (the guess, a few NumPy calls per active row, is refused on a third
+  to a half of the calls there and costs about as much as quadprog). Hence off by
   default: the default path gives the solver's commands bit for bit.
 - ``none``: the paper's unconstrained closed form below; the loop saturates and the backend
   clips (or refuses) what leaves its feasible set. This is the paper's variant, kept for
