@@ -94,20 +94,43 @@ class MaskConfig:
             raise ValueError("mask.rod_hsv_low / rod_hsv_high must have 3 values (H, S, V)")
 
 
-@dataclass
 class Prepared:
     """The rod's pixels and what was found on the way.
 
     mask: (h, w) bool rod mask of the ROI; offset: (u0, v0) of the ROI's top-left corner in
-    the frame; pixels: (M, 2) float (u, v) frame coordinates of the mask's pixels;
-    markers: (2, 2) marker centroids (u, v) in the frame, or None; info: diagnostics.
+    the frame; pixels: (M, 2) float (u, v) frame coordinates of the mask's pixels, in
+    raster order (None when made: computed from the mask on first use -- the route's
+    extractors read only the pixels along the route, a list of every mask pixel costs
+    about 0.4 ms on a photograph); n_pixels: M; markers: (2, 2) marker centroids (u, v)
+    in the frame, or None; info: diagnostics.
     """
 
-    mask: np.ndarray
-    offset: tuple[int, int]
-    pixels: np.ndarray
-    markers: np.ndarray | None
-    info: dict[str, Any]
+    __slots__ = ("_pixels", "info", "markers", "mask", "offset")
+
+    def __init__(self, mask: np.ndarray, offset: tuple[int, int], pixels: np.ndarray | None,
+                 markers: np.ndarray | None, info: dict[str, Any]) -> None:
+        self.mask = mask
+        self.offset = offset
+        self._pixels = pixels
+        self.markers = markers
+        self.info = info
+
+    @property
+    def pixels(self) -> np.ndarray:
+        if self._pixels is None:
+            self._pixels = _pixels(self.mask, self.offset)
+        return self._pixels
+
+    @property
+    def n_pixels(self) -> int:
+        if self._pixels is not None:
+            return len(self._pixels)
+        import cv2
+
+        m = self.mask
+        m8 = m.view(np.uint8) if m.dtype == bool and m.flags.c_contiguous \
+            else (m != 0).astype(np.uint8)
+        return int(cv2.countNonZero(m8))
 
 
 def _as_input(image: Any) -> tuple[np.ndarray, bool]:
@@ -330,7 +353,7 @@ def prepare(image: Any, cfg: MaskConfig, extra_frac: float | None = None) -> Pre
         keep, cinfo = select_components(m, cfg, None, extra_frac=extra_frac)
         info.update(cinfo)
         keep = np.ascontiguousarray(keep)
-        return Prepared(keep, (u0, v0), _pixels(keep, (u0, v0)), None, info)
+        return Prepared(keep, (u0, v0), None, None, info)
     H, W = a.shape[:2]
     markers = find_markers(a, cfg)
     info["markers_found"] = int(len(markers))
@@ -353,7 +376,7 @@ def prepare(image: Any, cfg: MaskConfig, extra_frac: float | None = None) -> Pre
     info.update(cinfo)
     info["threshold"] = thr
     info["roi"] = tuple(int(x) for x in box)
-    return Prepared(keep, (box[0], box[1]), _pixels(keep, (box[0], box[1])), markers, info)
+    return Prepared(keep, (box[0], box[1]), None, markers, info)
 
 
 def _touches_inner_edge(keep: np.ndarray, box, shape) -> bool:

@@ -85,11 +85,16 @@ def chain_assign(X: np.ndarray, W: np.ndarray, prev: np.ndarray | None,
                  window: int) -> np.ndarray:
     """(M,) index of the nearest node of the chain W (K, 2) for each point X (M, 2).
 
-    ``prev`` None: the exact nearest node (a k-d tree). Else only the nodes
-    ``prev - window .. prev + window`` along the chain are searched (M (2 window + 1)
-    distances instead of M K): exact as long as no point's nearest node moved by more than
-    ``window`` indices since ``prev``."""
+    ``prev`` None: the exact nearest node: for a short chain (K <= 64, the servo loop's
+    50 nodes) all M K squared distances in float32 (half the time of a k-d tree there; a
+    tie closer than float32's rounding may pick the other node), else a k-d tree. Else
+    only the nodes ``prev - window .. prev + window`` along the chain are searched
+    (M (2 window + 1) distances instead of M K): exact as long as no point's nearest node
+    moved by more than ``window`` indices since ``prev``."""
     if prev is None:
+        if len(W) <= 64:
+            return _nearest_brute(np.asarray(X, dtype=np.float32),
+                                  np.asarray(W, dtype=np.float32))
         from scipy.spatial import cKDTree
 
         return cKDTree(np.asarray(W, dtype=np.float64)).query(
@@ -112,6 +117,22 @@ def chain_assign(X: np.ndarray, W: np.ndarray, prev: np.ndarray | None,
     dv *= dv
     du += dv
     return cand[prev, np.argmin(du, axis=1)]
+
+
+def _nearest_brute(X: np.ndarray, W: np.ndarray, chunk: int = 2048) -> np.ndarray:
+    """(M,) index of the nearest of the K points W (K, 2) for each point X (M, 2), float32,
+    by all squared distances (in chunks of ``chunk`` points: at most chunk K floats)."""
+    out = np.empty(len(X), dtype=np.intp)
+    wu, wv = W[None, :, 0], W[None, :, 1]
+    for s in range(0, len(X), chunk):
+        x = X[s:s + chunk]
+        du = x[:, 0, None] - wu
+        du *= du
+        dv = x[:, 1, None] - wv
+        dv *= dv
+        du += dv
+        out[s:s + chunk] = du.argmin(axis=1)
+    return out
 
 
 def mst_parents(D: np.ndarray) -> np.ndarray:

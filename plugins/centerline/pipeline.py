@@ -270,7 +270,7 @@ class BaseExtractor(Plugin):
                        cfg.route.min_component_frac if self.uses_route else None)
         info: dict[str, Any] = dict(prep.info)
         self.last_info_ = info
-        n_px = len(prep.pixels)
+        n_px = prep.n_pixels
         info["n_mask_pixels"] = int(n_px)
         if n_px < cfg.min_mask_pixels:
             raise ObservationError(
