@@ -20,6 +20,7 @@ defaults:
 # cluster_spacing_px: init route and n_clusters 0 only
 # init: route (centres start on the rod's route, keep its order) | spread (MST chain) | k-means++
 # max_iter: Lloyd iterations (the spread init is close already)
+# route_max_iter: Lloyd iterations from the route start (init: route; the centres start on the rod)
 # backend: numpy (vectorised Lloyd, same algorithm) | sklearn (sklearn.cluster.KMeans)
 # search_window: route init: a pixel's centre searched within +-3 of its last one
 # pixels_per_node: route start: at least 12 of the rod's pixels per node (subsample)

@@ -40,6 +40,10 @@ class KMeansConfig(ExtractorConfig):
     pixels_per_node: int = 12  # route start: at least this many pixels per node (subsample)
     init: str = "route"  # route | spread | k-means++
     max_iter: int = 10
+    # route start: at most this many Lloyd iterations (the centres start on the rod; on the
+    # mbest_s1 masks 4 instead of 10 cover the skeleton as well or better -- worst mask
+    # 0.957 -> 0.974, gap masks' worst 0.897 -> 0.925 -- at 40 % less clustering time)
+    route_max_iter: int = 4
     tol: float = 1e-3
     backend: str = "numpy"  # numpy | sklearn
     search_window: int = 3  # route init: a pixel's centre searched within +-3 of the last
@@ -54,8 +58,9 @@ class KMeansConfig(ExtractorConfig):
             raise ValueError(f"n_clusters must be 0 (= n_points) or >= 3, got {self.n_clusters}")
         if self.backend not in ("numpy", "sklearn"):
             raise ValueError(f"backend {self.backend!r} not in ('numpy', 'sklearn')")
-        if self.max_iter < 1:
-            raise ValueError(f"max_iter must be >= 1, got {self.max_iter}")
+        if self.max_iter < 1 or self.route_max_iter < 1:
+            raise ValueError(f"max_iter and route_max_iter must be >= 1, got "
+                             f"{self.max_iter}, {self.route_max_iter}")
 
 
 def lloyd(X: np.ndarray, C: np.ndarray, max_iter: int, tol: float, window: int = 0
@@ -124,7 +129,7 @@ class KMeansExtractor(BaseExtractor):
             C0 = ordering.resample(rt.points, k)
             fixed = route_labels(rt, k) != SKELETON
             if c.backend == "numpy":
-                C, n_it = lloyd(Xu, C0, c.max_iter, c.tol, c.search_window)
+                C, n_it = lloyd(Xu, C0, c.route_max_iter, c.tol, c.search_window)
             else:
                 C, n_it = self._sklearn(Xu, C0, k)  # centre i stays centre i
             C[fixed] = C0[fixed]

@@ -13,7 +13,10 @@ mask), so one set of limits serves a 4 px sim rod and a 13 px cable in a photogr
    the background between two strands that touch, is kept), the mask is
    downsampled by ``f = floor(w / downsample_width_px)`` (1 to 4; a wide cable loses
    nothing, thinning gets f^2 to f^3 times faster) and skeletonized (Zhang's method,
-   scikit-image).
+   scikit-image). The rod stays at least 4 px wide on the small grid: on the mbest_s1
+   masks (w 12-13 px) 4 px (f = 3) keeps every coverage within 0.001 of 4.5 px (f = 2)
+   and makes the route 10-17 % cheaper; 3 px (f = 4) loses the gap masks (worst 0.93 ->
+   0.52: strands merge).
 2. **Graph.** 8-connected skeleton pixels; a diagonal step is dropped where a 4-connected
    detour exists, so pixel degrees are honest. Pixels of degree >= 3 are junctions;
    touching junction pixels form one junction *cluster*. The skeleton is cut into
@@ -128,7 +131,7 @@ SKELETON, CROSSING, INTERPOLATED = 0, 1, 2
 class RouteConfig:
     """Limits of the route (lengths in rod widths w, angles in radians); see the module doc."""
 
-    downsample_width_px: float = 4.5  # skeleton on the mask downsampled by floor(w / this)
+    downsample_width_px: float = 4.0  # skeleton on the mask downsampled by floor(w / this)
     max_downsample: int = 4
     spur_w: float = 1.5
     max_width_ratio: float = 1.8  # branches wider than this x the rod's median: clutter
