@@ -176,15 +176,19 @@ def find_markers(image: np.ndarray, cfg: MaskConfig) -> np.ndarray:
     H, W = image.shape[:2]
     small = image
     if f > 1 and H >= 2 * f and W >= 2 * f:
-        if H % f == 0 and W % f == 0:
-            # an exact factor: INTER_NEAREST picks pixel (f i, f j), i.e. this slice
-            small = np.ascontiguousarray(image[::f, ::f])
-        else:
-            small = cv2.resize(image, (W // f, H // f), interpolation=cv2.INTER_NEAREST)
+        # INTER_NEAREST picks pixel (f i, f j) for an exact factor: the slice
+        # image[::f, ::f], at a fifth of the cost of copying that strided slice
+        small = cv2.resize(image, (W // f, H // f), interpolation=cv2.INTER_NEAREST)
     else:
         f = 1
     red = _red(cv2.cvtColor(small, cv2.COLOR_BGR2HSV), cfg)
-    n, _, stats, cents = cv2.connectedComponentsWithStats(red, connectivity=8)
+    # the blobs are labelled in the bounding box of the red pixels only (a fraction of
+    # the frame); centroids are shifted back
+    bu, bv, bw, bh = cv2.boundingRect(red)
+    if bw == 0 or bh == 0:
+        return np.zeros((0, 2))
+    n, _, stats, cents = cv2.connectedComponentsWithStats(
+        np.ascontiguousarray(red[bv:bv + bh, bu:bu + bw]), connectivity=8)
     if n <= 1:
         return np.zeros((0, 2))
     areas = stats[1:, cv2.CC_STAT_AREA].astype(np.int64) * f * f
@@ -192,7 +196,7 @@ def find_markers(image: np.ndarray, cfg: MaskConfig) -> np.ndarray:
     keep = order[areas[order] >= cfg.min_marker_area_px]
     if len(keep) == 0:
         return np.zeros((0, 2))
-    out = cents[keep + 1] * f
+    out = (cents[keep + 1] + np.array([bu, bv], dtype=float)) * f
     return np.asarray(out, dtype=float).reshape(-1, 2)
 
 
