@@ -231,6 +231,13 @@ def learned_length(lengths: list[float], cfg: PlausibilityConfig) -> float:
     if cfg.expected_length_px > 0:
         return float(cfg.expected_length_px)
     if cfg.learn_frames > 0 and len(lengths) >= cfg.learn_frames:
-        return float(np.median(lengths[: cfg.learn_frames]))
+        first = tuple(lengths[: cfg.learn_frames])
+        if _LEARNED.get("key") != first:  # the same first frames every call once learned
+            _LEARNED["key"] = first
+            _LEARNED["value"] = float(np.median(first))
+        return _LEARNED["value"]
     return 0.0
+
+
+_LEARNED: dict[str, Any] = {}  # the last median of learned_length (np.median costs 40 us)
 

@@ -333,7 +333,7 @@ def _trace(nb: np.ndarray) -> tuple[list[_Branch], np.ndarray, list[list[int]]]:
             branches.append(_Branch(path, vp, vq, 0.0))
         if deg[p] == 0:
             branches.append(_Branch([p], vp, vp, 0.0))
-    for p in range(n):  # closed rings without any node
+    for p in np.flatnonzero(~np.asarray(done, dtype=bool)).tolist():  # rings without a node
         if done[p]:
             continue
         path = [p]
@@ -374,7 +374,8 @@ def _median(a: np.ndarray) -> float:
     p = np.partition(a, (k - 1, k))
     if p.dtype.kind in "iub":  # np.median averages integers in float64: no overflow
         return (float(p[k - 1]) + float(p[k])) / 2
-    return float((p[k - 1] + p[k]) / 2)
+    with np.errstate(over="ignore"):  # a distance map without background: FLT_MAX, as np.median
+        return float((p[k - 1] + p[k]) / 2)
 
 
 def _path_length(P: np.ndarray) -> float:
