@@ -27,7 +27,7 @@ import numpy as np
 
 from . import ordering
 from .pipeline import BaseExtractor, ExtractorConfig, subsample
-from .route import SKELETON, route_labels
+from .route import SKELETON, route_labels, route_node_guess
 
 __all__ = ["KMeansConfig", "KMeansExtractor"]
 
@@ -48,6 +48,7 @@ class KMeansConfig(ExtractorConfig):
     tol: float = 1e-3
     backend: str = "numpy"  # numpy | sklearn
     search_window: int = 3  # route init: a pixel's centre searched within +-3 of the last
+    guess_min_nodes: int = 64  # route init, more centres: first search from the route (som)
     minibatch: bool = False  # sklearn only
     seed: int = 0
 
@@ -64,14 +65,15 @@ class KMeansConfig(ExtractorConfig):
                              f"{self.max_iter}, {self.route_max_iter}")
 
 
-def lloyd(X: np.ndarray, C: np.ndarray, max_iter: int, tol: float, window: int = 0
-          ) -> tuple[np.ndarray, int]:
+def lloyd(X: np.ndarray, C: np.ndarray, max_iter: int, tol: float, window: int = 0,
+          lab0: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """Lloyd's k-means. X: (M, 2) data, C: (K, 2) initial centres. Stops when no centre moves
     by more than ``tol`` x the data's standard deviation. Returns (centres (K, 2), iterations).
 
     ``window`` > 0 (centres started in order along the rod): after the first iteration each
     pixel's centre is searched among the ``window`` neighbours (in the initial order) of
-    its previous one (``ordering.chain_assign``), as in ``som.batch_som``."""
+    its previous one (``ordering.chain_assign``), as in ``som.batch_som``; ``lab0`` (M,):
+    a start for the first iteration's search too (``route.route_node_guess``)."""
     X = np.asarray(X, dtype=np.float64)
     C = np.array(C, dtype=np.float64, copy=True)
     K = len(C)
@@ -79,7 +81,7 @@ def lloyd(X: np.ndarray, C: np.ndarray, max_iter: int, tol: float, window: int =
     xu, xv = X32[:, 0, None], X32[:, 1, None]
     scale = float(np.sqrt(X.var(axis=0).sum())) or 1.0
     n_it = 0
-    lab = None
+    lab = lab0 if window > 0 else None
     for n_it in range(1, max_iter + 1):  # noqa: B007 - the count is returned
         if window > 0:
             lab = ordering.chain_assign(X32, C, lab, window)
@@ -130,7 +132,10 @@ class KMeansExtractor(BaseExtractor):
             C0 = ordering.resample(rt.points, k)
             fixed = route_labels(rt, k) != SKELETON
             if c.backend == "numpy":
-                C, n_it = lloyd(Xu, C0, c.route_max_iter, c.tol, c.search_window)
+                guess = None
+                if k > c.guess_min_nodes:
+                    guess = route_node_guess(rt.points, Xu, k, max(1, int(rt.width)))
+                C, n_it = lloyd(Xu, C0, c.route_max_iter, c.tol, c.search_window, guess)
             else:
                 C, n_it = self._sklearn(Xu, C0, k)  # centre i stays centre i
             C[fixed] = C0[fixed]

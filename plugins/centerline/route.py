@@ -121,6 +121,7 @@ __all__ = [
     "hermite",
     "route",
     "route_labels",
+    "route_node_guess",
     "skeleton_of",
 ]
 
@@ -361,6 +362,53 @@ def route_labels(rt: Route, k: int) -> np.ndarray:
     t = np.linspace(0.0, s[-1], k)
     idx = np.clip(np.searchsorted(s, t), 0, len(P) - 1)
     return np.asarray(rt.labels)[idx]
+
+
+def route_node_guess(points: np.ndarray, X: np.ndarray, k: int, cell: int) -> np.ndarray:
+    """(M,) for each pixel X (M, 2) (u, v), the index of the node, of k nodes equidistant
+    along the route ``points`` (K, 2), at the arc length of a route point near it: a
+    start for the windowed nearest-node search (``ordering.chain_assign``) of a chain
+    started on the route, instead of an exact search over every node.
+
+    The route point is looked up on a grid of ``cell`` px (at most half the node spacing;
+    the callers pass the rod width w): route points mark their cells with their arc
+    length, and unmarked cells take the largest of their 3 x 3 neighbours' (a grey
+    dilation, repeated until every pixel's cell has one): a route point within a few
+    cells, not always the nearest. Where strands cross, a pixel may get the other
+    strand's node; the windowed search then keeps to that strand, at about the same
+    distance."""
+    import cv2
+
+    P = np.asarray(points, dtype=float)
+    X = np.asarray(X, dtype=float)
+    if len(P) < 2 or k < 2:
+        return np.zeros(len(X), dtype=np.intp)
+    d = np.diff(P, axis=0)
+    s = np.concatenate([[0.0], np.cumsum(np.sqrt((d * d).sum(axis=1)))])
+    if s[-1] <= 0:
+        return np.zeros(len(X), dtype=np.intp)
+    # at most half a node spacing: the guess then lies within about a node of the nearest
+    cell = max(1, min(int(cell), int(0.5 * s[-1] / (k - 1))))
+    lo = np.floor(np.minimum(P.min(axis=0), X.min(axis=0))) - cell
+    gp = np.floor((P - lo) / cell).astype(np.intp)
+    gx = np.floor((X - lo) / cell).astype(np.intp)
+    H = int(max(gp[:, 1].max(), gx[:, 1].max())) + 2
+    W = int(max(gp[:, 0].max(), gx[:, 0].max())) + 2
+    # each cell holds its route point's arc length + 1 (0: none); cells without one take
+    # the largest of their 3 x 3 neighbourhood, repeated until every pixel's cell has one
+    # (a pixel lies within w / 2 + 2 px of the route: a few cells)
+    grid = np.zeros((H, W), dtype=np.float32)
+    grid[gp[:, 1], gp[:, 0]] = s + 1.0
+    val = grid[gx[:, 1], gx[:, 0]]
+    ker = np.ones((3, 3), np.uint8)
+    for _ in range(8):
+        if val.min() > 0:
+            break
+        grid = np.where(grid > 0, grid, cv2.dilate(grid, ker))
+        val = grid[gx[:, 1], gx[:, 0]]
+    val = np.where(val > 0, val - 1.0, 0.0)
+    j = np.rint(val * ((k - 1) / s[-1])).astype(np.intp)
+    return np.clip(j, 0, k - 1)
 
 
 def _median(a: np.ndarray) -> float:

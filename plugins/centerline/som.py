@@ -43,7 +43,7 @@ import numpy as np
 from . import ordering
 from .mask import mask_loops
 from .pipeline import BaseExtractor, ExtractorConfig, subsample
-from .route import SKELETON, route_labels
+from .route import SKELETON, route_labels, route_node_guess
 
 __all__ = ["SOMConfig", "SOMExtractor", "batch_som"]
 
@@ -62,6 +62,10 @@ class SOMConfig(ExtractorConfig):
     tracking_iterations: int = 3
     backend: str = "numpy"  # numpy | minisom
     search_window: int = 3  # route start: best-matching node searched within +-3 of the last
+    # route start with more nodes than this: the first search starts at each pixel's node
+    # along the route (route.route_node_guess) instead of an exact search over all nodes
+    # (a k-d tree: 1 ms for 2300 pixels and 200 nodes); up to this many, all distances
+    guess_min_nodes: int = 64
     minisom_iterations: int = 3000
     learning_rate: float = 0.5  # minisom only
     seed: int = 0
@@ -97,7 +101,7 @@ def _neighbourhood(K: int, sigma: float) -> np.ndarray:
 
 
 def batch_som(X: np.ndarray, W: np.ndarray, sigmas, fixed: np.ndarray | None = None,
-              window: int = 0) -> np.ndarray:
+              window: int = 0, bmu0: np.ndarray | None = None) -> np.ndarray:
     """Batch 1-D SOM. X: (M, 2) data, W: (K, 2) initial chain, sigmas: one neighbourhood width
     per iteration; ``fixed`` (K,) bool: nodes that keep their initial place (a bridged
     gap has no pixels to pull them). Returns the trained (K, 2) chain.
@@ -107,14 +111,16 @@ def batch_som(X: np.ndarray, W: np.ndarray, sigmas, fixed: np.ndarray | None = N
     previous one (``ordering.chain_assign``) instead of among all K. The same result as
     the full search while no best-matching node moves farther than that along the chain in
     one iteration -- true for a chain started on the rod with a small neighbourhood
-    (``tests/plugins/test_centerline_route.py`` compares the two)."""
+    (``tests/plugins/test_centerline_route.py`` compares the two). ``bmu0`` (M,) (with
+    ``window``): a start for the first iteration's search too (``route.route_node_guess``),
+    instead of the exact nearest node."""
     X = np.asarray(X, dtype=np.float32)
     W = np.array(W, dtype=np.float64, copy=True)
     W0 = W.copy()
     pin = fixed is not None and bool(np.any(fixed))
     K = len(W)
     xu, xv = X[:, 0, None], X[:, 1, None]
-    bmu = None
+    bmu = bmu0 if window > 0 else None
     for sigma in sigmas:
         if window > 0:
             bmu = ordering.chain_assign(X, W, bmu, window)
@@ -217,8 +223,11 @@ class SOMExtractor(BaseExtractor):
         warm = warm or on_route  # a route start is close: the short (tracking) schedule
         if c.backend == "numpy":
             n_it = c.tracking_iterations if warm else c.iterations
+            guess = None
+            if on_route and k > c.guess_min_nodes:
+                guess = route_node_guess(rt.points, X, k, max(1, int(rt.width)))
             W = batch_som(X, W0, self._sigmas(n_it, warm), fixed,
-                          c.search_window if on_route else 0)
+                          c.search_window if on_route else 0, guess)
         else:
             W = self._minisom(X, W0, warm)
         reordered = False

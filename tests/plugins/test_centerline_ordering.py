@@ -140,3 +140,18 @@ def test_chain_assign_window_is_the_textbook_search():
             dv = X[:, 1, None] - Wf[cand, 1]
             ref = cand[np.arange(M), np.argmin(du * du + dv * dv, axis=1)]
             assert np.array_equal(ordering.chain_assign(X, W, prev, win), ref)
+
+
+def test_chain_assign_first_search_is_the_nearest_node():
+    # prev None: the exact nearest node, by all distances (K <= 64) or a k-d tree (more);
+    # both against the textbook argmin in float64 (random points: no ties)
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(9)
+    for M, K in ((700, 50), (3000, 64), (1500, 200), (5000, 12)):
+        X = rng.uniform(0, 600, (M, 2))
+        W = rng.uniform(0, 600, (K, 2))
+        ref = np.argmin(((X[:, None, :] - W[None, :, :]) ** 2).sum(-1), axis=1)
+        got = ordering.chain_assign(X.astype(np.float32), W, None, 3)
+        assert np.array_equal(got, ref)
+        assert np.array_equal(got, cKDTree(W).query(X)[1])

@@ -311,3 +311,27 @@ def test_median_is_numpys_median():
         # integer pixels (e.g. uint8 widths): averaged without overflow, as np.median does
         c = rng.integers(200, 256, n).astype(np.uint8)
         assert _median(c) == float(np.median(c))
+
+
+def test_route_node_guess_starts_the_window_at_the_nearest_node():
+    # pixels of a 12 px wide rod around a curve: the guessed node is within 2 nodes of the
+    # nearest one, and the windowed search from it finds exactly the nearest node
+    from scipy.spatial import cKDTree
+
+    from rodexp.plugins.centerline import ordering
+    from rodexp.plugins.centerline.route import route_node_guess
+
+    rng = np.random.default_rng(3)
+    t = np.linspace(0.0, 1.0, 900)
+    P = np.column_stack([100 + 600 * t, 300 + 150 * np.sin(6 * t)])
+    X = np.round(P[rng.integers(0, len(P), 3000)] + rng.uniform(-6, 6, (3000, 2)))
+    for k in (80, 200):
+        W = ordering.resample(P, k)
+        exact = cKDTree(W).query(X)[1]
+        g = route_node_guess(P, X, k, 12)
+        assert g.min() >= 0 and g.max() <= k - 1
+        assert np.abs(g - exact).max() <= 2
+        assert np.array_equal(ordering.chain_assign(X.astype(np.float32), W, g, 3), exact)
+    # degenerate routes: one point, or every point the same
+    assert np.all(route_node_guess(P[:1], X, 50, 12) == 0)
+    assert np.all(route_node_guess(np.repeat(P[:1], 5, axis=0), X, 50, 12) == 0)
