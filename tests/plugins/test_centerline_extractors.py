@@ -157,6 +157,39 @@ def test_bad_config_fails_with_key_name():
         registry.create("centerline", "kmeans", order_from="point")
     with pytest.raises(registry.PluginConfigError, match="mask.rod"):
         registry.create("centerline", "thinning", mask={"rod": "green"})
+    with pytest.raises(registry.PluginConfigError, match="route_max_iter"):
+        registry.create("centerline", "kmeans", route_max_iter=0)
+
+
+def test_kmeans_route_start_runs_at_most_route_max_iter():
+    # the route start stops after route_max_iter Lloyd iterations; the other starts keep
+    # max_iter; both stay on the rod
+    img, info = frame()
+    for params, cap in (({"route_max_iter": 2}, 2), ({"init": "spread", "max_iter": 7}, 7)):
+        ex = registry.create("centerline", "kmeans", **params)
+        c = ex.extract(img)
+        assert 1 <= ex.last_info_["kmeans_iter"] <= cap
+        assert ordering.polyline_distance(c, info["centerline_px"]).mean() < 1.5
+    ex = registry.create("centerline", "kmeans", route_max_iter=1, max_iter=50)
+    ex.extract(img)
+    assert ex.last_info_["kmeans_iter"] == 1
+
+
+def test_markers_found_on_the_subsampled_frame_match_the_full_frame():
+    # marker_downsample 4 (cv2.resize, nearest pixel) against 1 (the full frame): the
+    # centroids agree within the subsampling step, largest first either way
+    from rodexp.plugins.centerline.mask import find_markers
+
+    s = np.linspace(0, 1, 100)
+    c = np.column_stack([0.05 + 0.6 * s, 0.15 + 0.12 * np.sin(2 * np.pi * s)])
+    img, info = Camera().render(c)
+    full = find_markers(img, MaskConfig(marker_downsample=1))
+    sub = find_markers(img, MaskConfig(marker_downsample=4))
+    assert full.shape == sub.shape == (2, 2)
+    assert np.abs(full - sub).max() <= 2.0
+    ref = np.asarray(info["markers_px"], float)
+    for m in sub:
+        assert np.linalg.norm(ref - m, axis=1).min() < 2.0
 
 
 @st.composite
