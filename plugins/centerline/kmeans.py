@@ -41,10 +41,10 @@ class KMeansConfig(ExtractorConfig):
     init: str = "route"  # route | spread | k-means++
     max_iter: int = 10
     # route start: at most this many Lloyd iterations (the centres start on the rod). On
-    # the mbest_s1 masks (mean 8.3 iterations with 10) 6 cover the skeleton as well or
-    # better (worst mask 0.957 -> 0.967, gap masks' worst 0.897 -> 0.919; 4: 0.974, 0.925)
-    # and the sim frames' errors stay within 0.0003 px (4: some 0.003 px worse)
-    route_max_iter: int = 6
+    # the mbest_s1 masks (mean 8.3 iterations with 10) 5 cover the skeleton as well or
+    # better (worst mask 0.957 -> 0.974, gap masks' worst 0.897 -> 0.923), at a third
+    # less clustering time; the sim frames' errors move by -0.05 to +0.001 px
+    route_max_iter: int = 5
     tol: float = 1e-3
     backend: str = "numpy"  # numpy | sklearn
     search_window: int = 3  # route init: a pixel's centre searched within +-3 of the last
