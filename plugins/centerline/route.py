@@ -379,8 +379,8 @@ def route_node_guess(points: np.ndarray, X: np.ndarray, k: int, cell: int) -> np
     distance."""
     import cv2
 
-    P = np.asarray(points, dtype=float)
-    X = np.asarray(X, dtype=float)
+    P = np.ascontiguousarray(points, dtype=float)
+    X = np.ascontiguousarray(X, dtype=float)  # a strided subsample: contiguous once
     if len(P) < 2 or k < 2:
         return np.zeros(len(X), dtype=np.intp)
     d = np.diff(P, axis=0)
@@ -408,7 +408,7 @@ def route_node_guess(points: np.ndarray, X: np.ndarray, k: int, cell: int) -> np
         val = grid[gx[:, 1], gx[:, 0]]
     val = np.where(val > 0, val - 1.0, 0.0)
     j = np.rint(val * ((k - 1) / s[-1])).astype(np.intp)
-    return np.clip(j, 0, k - 1)
+    return np.minimum(np.maximum(j, 0), k - 1)
 
 
 def _median(a: np.ndarray) -> float:
