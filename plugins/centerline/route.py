@@ -315,7 +315,7 @@ def _trace(nb: np.ndarray) -> tuple[list[_Branch], np.ndarray, list[list[int]]]:
     is_node = (degv != 2).tolist()
     seen_edge: set[tuple[int, int]] = set()
     branches: list[_Branch] = []
-    done = is_node[:]
+    walked: list[list[int]] = []
     for p in nodes:
         vp = cl[p] if cl[p] >= 0 else -1 - p
         for q in node_nb[p]:
@@ -324,17 +324,21 @@ def _trace(nb: np.ndarray) -> tuple[list[_Branch], np.ndarray, list[list[int]]]:
             path = [p, q]
             prev, cur = p, q
             while not is_node[cur]:
-                done[cur] = True
                 a = n1[cur]
                 nxt = n2[cur] if a == prev else a
                 prev, cur = cur, nxt
                 path.append(cur)
+            walked.append(path)
             seen_edge.add((path[-1], path[-2]))
             vq = cl[cur] if cl[cur] >= 0 else -1 - cur
             branches.append(_Branch(path, vp, vq, 0.0))
         if deg[p] == 0:
             branches.append(_Branch([p], vp, vp, 0.0))
-    for p in np.flatnonzero(~np.asarray(done, dtype=bool)).tolist():  # rings without a node
+    done_a = np.asarray(is_node, dtype=bool)
+    if walked:  # every pixel of a branch between nodes is walked (marked here, once)
+        done_a[np.concatenate(walked)] = True
+    done = done_a.tolist()
+    for p in np.flatnonzero(~done_a).tolist():  # rings without a node
         if done[p]:
             continue
         path = [p]
@@ -738,8 +742,17 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
     P = pix_vu[:, ::-1].astype(float) * f + off  # (n, 2) frame (u, v)
     branches, cl, clusters = _trace(nb)
     info["skeleton_px"] = int(len(P))
-    for b in branches:
-        b.length = _path_length(P[b.px])
+    if branches:
+        # the step lengths of all branches end to end at once, each branch's summed over
+        # its own slice (the same values, summed as _path_length sums them)
+        idx = np.concatenate([b.px for b in branches])
+        d = np.diff(P[idx], axis=0)
+        step = np.sqrt((d * d).sum(axis=1))
+        at = 0
+        for b in branches:
+            n_px = len(b.px)
+            b.length = float(step[at:at + n_px - 1].sum()) if n_px >= 2 else 0.0
+            at += n_px
     # half width at each skeleton pixel (distance to the background, small grid)
     dt = cv2.distanceTransform(small.view(np.uint8) if small.flags.c_contiguous
                                else small.astype(np.uint8), cv2.DIST_L2, 3)
