@@ -23,5 +23,6 @@ defaults:
 # route_max_iter: Lloyd iterations from the route start (init: route; the centres start on the rod)
 # backend: numpy (vectorised Lloyd, same algorithm) | sklearn (sklearn.cluster.KMeans)
 # search_window: route init: a pixel's centre searched within +-3 of its last one
+# guess_min_nodes: route init with more centres: the first search starts at each pixel's centre along the route (else all distances)
 # pixels_per_node: route start: at least 12 of the rod's pixels per node (subsample)
 # minibatch: sklearn only: MiniBatchKMeans instead of KMeans

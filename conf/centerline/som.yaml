@@ -24,5 +24,6 @@ defaults:
 # tracking: warm start from the previous frame's map
 # backend: numpy (vectorised batch SOM) | minisom (the paper's toolbox; slow)
 # search_window: route start: a pixel's node searched within +-3 of its last one
+# guess_min_nodes: route start with more nodes: the first search starts at each pixel's node along the route (else all distances)
 # pixels_per_node: route start: at least 12 of the rod's pixels per node (subsample)
 # learning_rate: minisom only
