@@ -13,10 +13,14 @@ mask), so one set of limits serves a 4 px sim rod and a 13 px cable in a photogr
    the background between two strands that touch, is kept), the mask is
    downsampled by ``f = floor(w / downsample_width_px)`` (1 to 4; a wide cable loses
    nothing, thinning gets f^2 to f^3 times faster) and skeletonized (Zhang's method,
-   scikit-image). The rod stays at least 4 px wide on the small grid: on the mbest_s1
-   masks (w 12-13 px) 4 px (f = 3) keeps every coverage within 0.001 of 4.5 px (f = 2)
-   and makes the route 10-17 % cheaper; 3 px (f = 4) loses the gap masks (worst 0.93 ->
-   0.52: strands merge).
+   scikit-image). A rod downsampled at all (f >= 2) is downsampled as far as keeps it
+   ``downsample_min_width_px`` wide on the small grid, ``f = floor(w /
+   downsample_min_width_px)``: on the mbest_s1 masks (w 12-13 px) 4 px (f = 3) keeps
+   every coverage within 0.001 of 4.5 px (f = 2) and makes the route 10-17 % cheaper; 3
+   px (f = 4) loses the gap masks (worst 0.93 -> 0.52: strands merge). A narrow rod
+   keeps the 4.5 px rule: a sim rod (4 px) whose width estimate grows to 8-9 px with
+   clutter touching it stays at f = 1 (f = 2 there made the clutter frames' errors up
+   to 0.05 px worse).
 2. **Graph.** 8-connected skeleton pixels; a diagonal step is dropped where a 4-connected
    detour exists, so pixel degrees are honest. Pixels of degree >= 3 are junctions;
    touching junction pixels form one junction *cluster*. The skeleton is cut into
@@ -132,7 +136,8 @@ SKELETON, CROSSING, INTERPOLATED = 0, 1, 2
 class RouteConfig:
     """Limits of the route (lengths in rod widths w, angles in radians); see the module doc."""
 
-    downsample_width_px: float = 4.0  # skeleton on the mask downsampled by floor(w / this)
+    downsample_width_px: float = 4.5  # skeleton on the mask downsampled by floor(w / this)
+    downsample_min_width_px: float = 4.0  # ... and, once downsampled, floor(w / this)
     max_downsample: int = 4
     spur_w: float = 1.5
     max_width_ratio: float = 1.8  # branches wider than this x the rod's median: clutter
@@ -165,9 +170,9 @@ class RouteConfig:
     min_component_frac: float = 0.01  # mask pieces kept for the route (mask.py, extra_frac)
 
     def validate(self) -> None:
-        for k in ("downsample_width_px", "spur_w", "merge_w", "tangent_w", "max_gap_w",
-                  "max_gap_frac", "max_gap_turn_rad", "max_gap_curvature_w",
-                  "marker_reach_w", "splice_max_gap_w", "splice_turn_rad"):
+        for k in ("downsample_width_px", "downsample_min_width_px", "spur_w", "merge_w",
+                  "tangent_w", "max_gap_w", "max_gap_frac", "max_gap_turn_rad",
+                  "max_gap_curvature_w", "marker_reach_w", "splice_max_gap_w", "splice_turn_rad"):
             if not getattr(self, k) > 0:
                 raise ValueError(f"route.{k} must be > 0, got {getattr(self, k)}")
         for k in ("trim_w", "unpaired_cost", "max_pair_cost", "min_piece_w", "splice_min_w",
@@ -730,7 +735,10 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
     crop, w_est, loops = _outline(mask[v0:v0 + bh, u0:u0 + bw], min_loop_px)
     w = float(width) if width else w_est
     info["loops_found"] = loops
-    f = int(min(cfg.max_downsample, max(1, math.floor(w / cfg.downsample_width_px))))
+    f = max(1, math.floor(w / cfg.downsample_width_px))
+    if f >= 2:  # a wide rod: as coarse as keeps it downsample_min_width_px wide
+        f = max(f, math.floor(w / cfg.downsample_min_width_px))
+    f = int(min(cfg.max_downsample, f))
     sk, small = skeleton_of(crop, f)
     if not sk.any():
         sk, small = skeleton_of(crop, 1)

@@ -3,7 +3,8 @@
 # module docstring says what each limit does). Lengths in rod widths w, angles in radians.
 # Comments only: the values are RouteConfig's defaults (rodexp.plugins.centerline.route).
 
-# downsample_width_px: skeleton on the mask downsampled by floor(w / 4.0) (1 to max_downsample)
+# downsample_width_px: skeleton on the mask downsampled by floor(w / 4.5) (1 to max_downsample)
+# downsample_min_width_px: once downsampled (f >= 2), by floor(w / 4.0): the rod stays >= 4 px wide
 # spur_w: free branches shorter than 1.5 w at a junction are thinning spurs
 # max_width_ratio: branches wider than 1.8 x the skeleton's median width are clutter
 # min_width_ratio: ... and thinner than 0.5 x (0: keep every width)
