@@ -40,11 +40,12 @@ class KMeansConfig(ExtractorConfig):
     pixels_per_node: int = 12  # route start: at least this many pixels per node (subsample)
     init: str = "route"  # route | spread | k-means++
     max_iter: int = 10
-    # route start: at most this many Lloyd iterations (the centres start on the rod). On
-    # the mbest_s1 masks (mean 8.3 iterations with 10) 5 cover the skeleton as well or
-    # better (worst mask 0.957 -> 0.974, gap masks' worst 0.897 -> 0.923), at a third
-    # less clustering time; the sim frames' errors move by -0.05 to +0.001 px
-    route_max_iter: int = 5
+    # route start: at most this many Lloyd iterations (the centres start on the rod; mean
+    # 8.3 iterations with 10 on the mbest_s1 masks). 8: real coverage worst 0.957 ->
+    # 0.960, sim errors within +0.002 px (bench_centerline, 20 frames per level); 5 saves
+    # twice as much (worst 0.974, gap masks' worst 0.897 -> 0.923) but some sim clutter
+    # errors grow by up to 0.013 px
+    route_max_iter: int = 8
     tol: float = 1e-3
     backend: str = "numpy"  # numpy | sklearn
     search_window: int = 3  # route init: a pixel's centre searched within +-3 of the last
