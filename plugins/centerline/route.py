@@ -13,7 +13,14 @@ mask), so one set of limits serves a 4 px sim rod and a 13 px cable in a photogr
    the background between two strands that touch, is kept), the mask is
    downsampled by ``f = floor(w / downsample_width_px)`` (1 to 4; a wide cable loses
    nothing, thinning gets f^2 to f^3 times faster) and skeletonized (Zhang's method,
-   scikit-image).
+   scikit-image). A rod downsampled at all (f >= 2) is downsampled as far as keeps it
+   ``downsample_min_width_px`` wide on the small grid, ``f = floor(w /
+   downsample_min_width_px)``: on the mbest_s1 masks (w 12-13 px) 4 px (f = 3) keeps
+   every coverage within 0.001 of 4.5 px (f = 2) and makes the route 10-17 % cheaper; 3
+   px (f = 4) loses the gap masks (worst 0.93 -> 0.52: strands merge). A narrow rod
+   keeps the 4.5 px rule: a sim rod (4 px) whose width estimate grows to 8-9 px with
+   clutter touching it stays at f = 1 (f = 2 there made the clutter frames' errors up
+   to 0.05 px worse).
 2. **Graph.** 8-connected skeleton pixels; a diagonal step is dropped where a 4-connected
    detour exists, so pixel degrees are honest. Pixels of degree >= 3 are junctions;
    touching junction pixels form one junction *cluster*. The skeleton is cut into
@@ -118,6 +125,7 @@ __all__ = [
     "hermite",
     "route",
     "route_labels",
+    "route_node_guess",
     "skeleton_of",
 ]
 
@@ -129,6 +137,7 @@ class RouteConfig:
     """Limits of the route (lengths in rod widths w, angles in radians); see the module doc."""
 
     downsample_width_px: float = 4.5  # skeleton on the mask downsampled by floor(w / this)
+    downsample_min_width_px: float = 4.0  # ... and, once downsampled, floor(w / this)
     max_downsample: int = 4
     spur_w: float = 1.5
     max_width_ratio: float = 1.8  # branches wider than this x the rod's median: clutter
@@ -161,9 +170,9 @@ class RouteConfig:
     min_component_frac: float = 0.01  # mask pieces kept for the route (mask.py, extra_frac)
 
     def validate(self) -> None:
-        for k in ("downsample_width_px", "spur_w", "merge_w", "tangent_w", "max_gap_w",
-                  "max_gap_frac", "max_gap_turn_rad", "max_gap_curvature_w",
-                  "marker_reach_w", "splice_max_gap_w", "splice_turn_rad"):
+        for k in ("downsample_width_px", "downsample_min_width_px", "spur_w", "merge_w",
+                  "tangent_w", "max_gap_w", "max_gap_frac", "max_gap_turn_rad",
+                  "max_gap_curvature_w", "marker_reach_w", "splice_max_gap_w", "splice_turn_rad"):
             if not getattr(self, k) > 0:
                 raise ValueError(f"route.{k} must be > 0, got {getattr(self, k)}")
         for k in ("trim_w", "unpaired_cost", "max_pair_cost", "min_piece_w", "splice_min_w",
@@ -311,7 +320,7 @@ def _trace(nb: np.ndarray) -> tuple[list[_Branch], np.ndarray, list[list[int]]]:
     is_node = (degv != 2).tolist()
     seen_edge: set[tuple[int, int]] = set()
     branches: list[_Branch] = []
-    done = is_node[:]
+    walked: list[list[int]] = []
     for p in nodes:
         vp = cl[p] if cl[p] >= 0 else -1 - p
         for q in node_nb[p]:
@@ -320,17 +329,21 @@ def _trace(nb: np.ndarray) -> tuple[list[_Branch], np.ndarray, list[list[int]]]:
             path = [p, q]
             prev, cur = p, q
             while not is_node[cur]:
-                done[cur] = True
                 a = n1[cur]
                 nxt = n2[cur] if a == prev else a
                 prev, cur = cur, nxt
                 path.append(cur)
+            walked.append(path)
             seen_edge.add((path[-1], path[-2]))
             vq = cl[cur] if cl[cur] >= 0 else -1 - cur
             branches.append(_Branch(path, vp, vq, 0.0))
         if deg[p] == 0:
             branches.append(_Branch([p], vp, vp, 0.0))
-    for p in range(n):  # closed rings without any node
+    done_a = np.asarray(is_node, dtype=bool)
+    if walked:  # every pixel of a branch between nodes is walked (marked here, once)
+        done_a[np.concatenate(walked)] = True
+    done = done_a.tolist()
+    for p in np.flatnonzero(~done_a).tolist():  # rings without a node
         if done[p]:
             continue
         path = [p]
@@ -360,6 +373,53 @@ def route_labels(rt: Route, k: int) -> np.ndarray:
     return np.asarray(rt.labels)[idx]
 
 
+def route_node_guess(points: np.ndarray, X: np.ndarray, k: int, cell: int) -> np.ndarray:
+    """(M,) for each pixel X (M, 2) (u, v), the index of the node, of k nodes equidistant
+    along the route ``points`` (K, 2), at the arc length of a route point near it: a
+    start for the windowed nearest-node search (``ordering.chain_assign``) of a chain
+    started on the route, instead of an exact search over every node.
+
+    The route point is looked up on a grid of ``cell`` px (at most half the node spacing;
+    the callers pass the rod width w): route points mark their cells with their arc
+    length, and unmarked cells take the largest of their 3 x 3 neighbours' (a grey
+    dilation, repeated until every pixel's cell has one): a route point within a few
+    cells, not always the nearest. Where strands cross, a pixel may get the other
+    strand's node; the windowed search then keeps to that strand, at about the same
+    distance."""
+    import cv2
+
+    P = np.ascontiguousarray(points, dtype=float)
+    X = np.ascontiguousarray(X, dtype=float)  # a strided subsample: contiguous once
+    if len(P) < 2 or k < 2:
+        return np.zeros(len(X), dtype=np.intp)
+    d = np.diff(P, axis=0)
+    s = np.concatenate([[0.0], np.cumsum(np.sqrt((d * d).sum(axis=1)))])
+    if s[-1] <= 0:
+        return np.zeros(len(X), dtype=np.intp)
+    # at most half a node spacing: the guess then lies within about a node of the nearest
+    cell = max(1, min(int(cell), int(0.5 * s[-1] / (k - 1))))
+    lo = np.floor(np.minimum(P.min(axis=0), X.min(axis=0))) - cell
+    gp = np.floor((P - lo) / cell).astype(np.intp)
+    gx = np.floor((X - lo) / cell).astype(np.intp)
+    H = int(max(gp[:, 1].max(), gx[:, 1].max())) + 2
+    W = int(max(gp[:, 0].max(), gx[:, 0].max())) + 2
+    # each cell holds its route point's arc length + 1 (0: none); cells without one take
+    # the largest of their 3 x 3 neighbourhood, repeated until every pixel's cell has one
+    # (a pixel lies within w / 2 + 2 px of the route: a few cells)
+    grid = np.zeros((H, W), dtype=np.float32)
+    grid[gp[:, 1], gp[:, 0]] = s + 1.0
+    val = grid[gx[:, 1], gx[:, 0]]
+    ker = np.ones((3, 3), np.uint8)
+    for _ in range(8):
+        if val.min() > 0:
+            break
+        grid = np.where(grid > 0, grid, cv2.dilate(grid, ker))
+        val = grid[gx[:, 1], gx[:, 0]]
+    val = np.where(val > 0, val - 1.0, 0.0)
+    j = np.rint(val * ((k - 1) / s[-1])).astype(np.intp)
+    return np.minimum(np.maximum(j, 0), k - 1)
+
+
 def _median(a: np.ndarray) -> float:
     """``float(np.median(a))`` of a non-empty 1-D array without NaN, in a's dtype as
     np.median computes it (partition; the mean of the two middle values for an even
@@ -371,7 +431,8 @@ def _median(a: np.ndarray) -> float:
     p = np.partition(a, (k - 1, k))
     if p.dtype.kind in "iub":  # np.median averages integers in float64: no overflow
         return (float(p[k - 1]) + float(p[k])) / 2
-    return float((p[k - 1] + p[k]) / 2)
+    with np.errstate(over="ignore"):  # a distance map without background: FLT_MAX, as np.median
+        return float((p[k - 1] + p[k]) / 2)
 
 
 def _path_length(P: np.ndarray) -> float:
@@ -674,7 +735,10 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
     crop, w_est, loops = _outline(mask[v0:v0 + bh, u0:u0 + bw], min_loop_px)
     w = float(width) if width else w_est
     info["loops_found"] = loops
-    f = int(min(cfg.max_downsample, max(1, math.floor(w / cfg.downsample_width_px))))
+    f = max(1, math.floor(w / cfg.downsample_width_px))
+    if f >= 2:  # a wide rod: as coarse as keeps it downsample_min_width_px wide
+        f = max(f, math.floor(w / cfg.downsample_min_width_px))
+    f = int(min(cfg.max_downsample, f))
     sk, small = skeleton_of(crop, f)
     if not sk.any():
         sk, small = skeleton_of(crop, 1)
@@ -686,8 +750,17 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
     P = pix_vu[:, ::-1].astype(float) * f + off  # (n, 2) frame (u, v)
     branches, cl, clusters = _trace(nb)
     info["skeleton_px"] = int(len(P))
-    for b in branches:
-        b.length = _path_length(P[b.px])
+    if branches:
+        # the step lengths of all branches end to end at once, each branch's summed over
+        # its own slice (the same values, summed as _path_length sums them)
+        idx = np.concatenate([b.px for b in branches])
+        d = np.diff(P[idx], axis=0)
+        step = np.sqrt((d * d).sum(axis=1))
+        at = 0
+        for b in branches:
+            n_px = len(b.px)
+            b.length = float(step[at:at + n_px - 1].sum()) if n_px >= 2 else 0.0
+            at += n_px
     # half width at each skeleton pixel (distance to the background, small grid)
     dt = cv2.distanceTransform(small.view(np.uint8) if small.flags.c_contiguous
                                else small.astype(np.uint8), cv2.DIST_L2, 3)
