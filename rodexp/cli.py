@@ -75,50 +75,6 @@ def conf_dir() -> str:
 _stored: set[tuple[str, str]] = set()
 
 
-def _schema_node(kind: str, name: str) -> dict[str, Any]:
-    """The plain node of one plugin: ``name`` plus its ``Config`` dataclass's defaults
-    (nested blocks included). A plugin that cannot be loaded gets ``{name}`` only, with a
-    warning; the job then fails at validation with the loader's error."""
-    import dataclasses
-
-    node: dict[str, Any] = {"name": name}
-    try:
-        schema = registry.config_schema(kind, name)
-    except registry.RegistryError as exc:
-        print(f"[rodexp] warning: {exc}", file=sys.stderr)
-        return node
-    if schema is not None:
-        node.update(dataclasses.asdict(schema()))  # 1 ms for all, OmegaConf.structured: 100
-    return node
-
-
-def _lazy_config_node():
-    """A Hydra ``ConfigNode`` whose ``node`` is built on first use (see
-    :func:`_register_plugin_configs`). ``ConfigStore.load`` shallow-copies the stored entry
-    and assigns a deep copy of ``node`` to the copy; the setter keeps that."""
-    from hydra.core.config_store import ConfigNode
-
-    class LazyConfigNode(ConfigNode):
-        def __init__(self, kind: str, plugin: str, name: str, group: str) -> None:
-            self.__dict__.update(name=name, group=group, package=None, provider="rodexp",
-                                 _kind=kind, _plugin=plugin, _node=None)
-
-        @property
-        def node(self) -> Any:
-            if self.__dict__["_node"] is None:
-                from omegaconf import OmegaConf
-
-                self.__dict__["_node"] = OmegaConf.create(
-                    _schema_node(self.__dict__["_kind"], self.__dict__["_plugin"]))
-            return self.__dict__["_node"]
-
-        @node.setter
-        def node(self, value: Any) -> None:
-            self.__dict__["_node"] = value
-
-    return LazyConfigNode
-
-
 def _register_plugin_configs() -> None:
     """Store every registered plugin's schema in Hydra's ConfigStore: the dataclass is the one
     source of its defaults.
@@ -133,12 +89,12 @@ def _register_plugin_configs() -> None:
 
     **Lazily:** what is stored is every plugin's *name* (from the entry points: no import);
     a node is built, importing its plugin's module, only when Hydra loads it, that is for the
-    options a job selects. Building every node at each job start imported every plugin
-    module (the elastica backend, SciPy's optimizer, ...): about 1 s of CPU per job.
-    Plugins registered later (``registry.register``) are stored at the next call."""
+    options a job selects (:mod:`rodexp.schema_nodes`). Plugins registered later
+    (``registry.register``) are stored at the next call."""
     from hydra.core.config_store import ConfigStore
 
-    node_cls = _lazy_config_node()
+    from rodexp.schema_nodes import LazyConfigNode
+
     repo = ConfigStore.instance().repo
     root = Path(str(resources.files("rodexp.conf"))).resolve()
     for kind in GROUPS:
@@ -153,7 +109,7 @@ def _register_plugin_configs() -> None:
                 d = repo
                 for part in group.split("/"):
                     d = d.setdefault(part, {})
-                d[f"{name}.yaml"] = node_cls(kind, name, f"{name}.yaml", group)
+                d[f"{name}.yaml"] = LazyConfigNode(kind, name, group)
 
 
 def top_level_keys() -> list[str]:

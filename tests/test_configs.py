@@ -182,6 +182,26 @@ def test_composing_imports_only_the_selected_plugins():
     assert "rodexp.plugins.tasks.generate" not in loaded
 
 
+def test_the_config_store_pickles_with_its_lazy_nodes():
+    """Hydra's launchers (joblib, Ray, submitit) pickle the ConfigStore with the rest of
+    Hydra's global state: the lazy nodes pickle by reference, built or not, and a node
+    built after the round trip is the dataclass's."""
+    import pickle
+
+    from hydra.core.config_store import ConfigStore
+    from omegaconf import OmegaConf
+
+    cli.conf_dir()
+    repo = ConfigStore.instance().repo
+    _ = repo["schema"]["estimator"]["r1.yaml"].node  # one built, the others not
+    back = pickle.loads(pickle.dumps(repo))
+    for name in ("r1", "sr1"):
+        node = back["schema"]["estimator"][f"{name}.yaml"].node
+        expected = repo["schema"]["estimator"][f"{name}.yaml"].node
+        assert OmegaConf.to_container(node) == OmegaConf.to_container(expected)
+        assert node.name == name
+
+
 def test_a_broken_plugin_fails_only_when_selected(capsys):
     """A registered plugin whose module cannot be imported does not break other jobs; chosen,
     it fails validation with the loader's error (and a warning while composing)."""
