@@ -90,13 +90,19 @@ def _register_plugin_configs() -> None:
     **Lazily:** what is stored is every plugin's *name* (from the entry points: no import);
     a node is built, importing its plugin's module, only when Hydra loads it, that is for the
     options a job selects (:mod:`rodexp.schema_nodes`). Plugins registered later
-    (``registry.register``) are stored at the next call."""
+    (``registry.register``) are stored at the next call, and unregistered ones removed."""
     from hydra.core.config_store import ConfigStore
 
     from rodexp.schema_nodes import LazyConfigNode
 
     repo = ConfigStore.instance().repo
     root = Path(str(resources.files("rodexp.conf"))).resolve()
+    live = {(kind, name) for kind in GROUPS for name in registry.available(kind)}
+    for kind, name in _stored - live:  # unregistered since: not selectable any more
+        _stored.discard((kind, name))
+        for group in (repo.get("schema", {}).get(kind, {}), repo.get(kind, {})):
+            if isinstance(group.get(f"{name}.yaml"), LazyConfigNode):
+                del group[f"{name}.yaml"]
     for kind in GROUPS:
         for name in registry.available(kind):
             if (kind, name) in _stored:

@@ -46,34 +46,50 @@ def installed() -> dict[str, str]:
     """Every installed distribution: canonical name -> version (first one found on the path,
     as ``import`` would find it).
 
-    Read from the metadata folders' names (``<name>-<version>.dist-info``, which the wheel
-    format defines), one directory listing per path entry; a folder whose name does not
-    carry the version (an ``<name>.egg-info``) has its metadata file read. Reading every
-    distribution's metadata file costs about 0.2 s of CPU per job (170 distributions)."""
+    Read from the metadata folders' names (``<name>-<version>.dist-info``, as the wheel
+    format names them), one directory listing per path entry. A folder whose name does not
+    have that form (no version, an unescaped name, a pip leftover ``~...``, no metadata
+    file in it) has its metadata file read, and so do path entries that are not folders
+    (zips) or are eggs: the same list as reading every distribution's metadata file, which
+    costs about 0.2 s of CPU per job (170 distributions)."""
     out: dict[str, str] = {}
+
+    def add(name: str | None, version: str | None) -> None:
+        if name and version and _canonical(name) not in out:
+            out[_canonical(name)] = version
+
     for entry in sys.path:
+        base = entry or "."
         try:
-            names = os.listdir(entry or ".")
+            names = None if base.endswith(".egg") else os.listdir(base)
         except OSError:
+            names = None
+        if names is None:  # a zip, an egg, or nothing: what importlib.metadata finds there
+            if os.path.exists(base):
+                for dist in metadata.distributions(path=[base]):
+                    add(dist.metadata.get("Name"), dist.version)
             continue
         for folder in names:
-            for suffix in (".dist-info", ".egg-info"):
-                if folder.endswith(suffix):
-                    break
+            if folder.endswith(".dist-info"):
+                stem, meta = folder[:-10], "METADATA"
+            elif folder.endswith(".egg-info"):
+                stem, meta = folder[:-9], "PKG-INFO"
             else:
                 continue
-            stem = folder[: -len(suffix)]
             name, _, version = stem.partition("-")
-            if suffix == ".egg-info":
+            path = os.path.join(base, folder)
+            if meta == "PKG-INFO":
                 version = version.split("-py", 1)[0]
-            if not version:
-                try:
-                    dist = metadata.PathDistribution(Path(entry or ".") / folder)
-                    name, version = dist.metadata.get("Name") or "", dist.version
-                except Exception:  # noqa: BLE001 - an unreadable folder is not a distribution
-                    continue
-            if name and version and _canonical(name) not in out:
-                out[_canonical(name)] = version
+            if (name and not name.startswith("~") and version[:1].isdigit()
+                    and "-" not in version
+                    and (os.path.isfile(os.path.join(path, meta)) or os.path.isfile(path))):
+                add(name, version)
+                continue
+            try:
+                dist = metadata.PathDistribution(Path(path))
+                add(dist.metadata.get("Name"), dist.version)
+            except Exception:  # noqa: BLE001 - an unreadable folder is not a distribution
+                continue
     return dict(sorted(out.items()))
 
 

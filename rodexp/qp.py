@@ -116,8 +116,9 @@ class ActiveSet:
         self.n_skipped = 0
 
     def worth_trying(self, round_: int) -> bool:
-        """Whether to try the guess of ``round_``: not after two refused in a row, except at
-        every fourth solve then (a guess costs about half a solver call here; when the
+        """Whether to try the guess of ``round_``: after two refused in a row, it is skipped
+        twice, tried at the third solve, then at every fourth while it keeps being refused
+        (a guess costs about half a solver call here; when the
         active limits change at every call, as for independent random commands, the
         solver alone is cheaper). Counts the skipped solves in ``n_skipped``."""
         m = self.misses[round_]

@@ -5,10 +5,14 @@ imported every plugin module (the elastica backend, SciPy's optimizer, ...: abou
 CPU per job). :class:`LazyConfigNode` is stored instead; its ``node`` is made on first
 access from the plugin's ``Config`` dataclass (:func:`schema_node`).
 
-Hydra's ``ConfigStore.load`` shallow-copies the stored entry and assigns a deep copy of
-``node`` to the copy; the setter keeps that. The class is defined at module level so that
-the ConfigStore, which Hydra's joblib, Ray and submitit launchers pickle with the rest of
-its global state, pickles by reference.
+Hydra's ``ConfigStore.load`` shallow-copies the stored entry (``__copy__``: a plain node
+sharing the built one) and gives the copy a deep copy of ``node``: an entry builds its node
+once (Hydra may compose from a deep copy of the store, whose entries then build their own).
+
+The class is defined at module level so that the ConfigStore, which Hydra's joblib, Ray and
+submitit launchers pickle with the rest of its global state, pickles by reference with any
+pickler (the launchers use cloudpickle, which would also take a class defined in a
+function, by value).
 """
 
 from __future__ import annotations
@@ -59,3 +63,10 @@ class LazyConfigNode(ConfigNode):
     @node.setter
     def node(self, value: Any) -> None:
         self.__dict__["_node"] = value
+
+    def __copy__(self) -> ConfigNode:
+        """What ``ConfigStore.load`` copies: a plain ``ConfigNode`` sharing the built node
+        (``load`` then gives the copy a deep copy of it), so that this entry builds its
+        node once."""
+        return ConfigNode(name=self.name, node=self.node, group=self.group,
+                          package=self.package, provider=self.provider)

@@ -216,6 +216,9 @@ def test_a_broken_plugin_fails_only_when_selected(capsys):
             cli.validate(cfg)
     finally:
         registry.unregister("controller", "broken_ctrl")
+    cli.conf_dir()  # an unregistered plugin is not selectable any more
+    with pytest.raises(Exception, match="broken_ctrl"):
+        _compose(["controller=broken_ctrl"])
 
 
 @pytest.mark.parametrize("experiment", sorted(p.stem for p in (CONF / "experiment").glob("*.yaml")))

@@ -385,11 +385,15 @@ def route_node_guess(points: np.ndarray, X: np.ndarray, k: int, cell: int) -> np
     dilation, repeated until every pixel's cell has one): a route point within a few
     cells, not always the nearest. Where strands cross, a pixel may get the other
     strand's node; the windowed search then keeps to that strand, at about the same
-    distance."""
+    distance. The dilation runs at most 8 times; a pixel whose cell is still unmarked
+    then (more than 8 cells from the route: a dense chain on a wide rod, or pixels from
+    off the band) takes its nearest route point's arc length, found exactly."""
     import cv2
 
     P = np.ascontiguousarray(points, dtype=float)
     X = np.ascontiguousarray(X, dtype=float)  # a strided subsample: contiguous once
+    if len(X) == 0:
+        return np.zeros(0, dtype=np.intp)
     if len(P) < 2 or k < 2:
         return np.zeros(len(X), dtype=np.intp)
     d = np.diff(P, axis=0)
@@ -415,6 +419,13 @@ def route_node_guess(points: np.ndarray, X: np.ndarray, k: int, cell: int) -> np
             break
         grid = np.where(grid > 0, grid, cv2.dilate(grid, ker))
         val = grid[gx[:, 1], gx[:, 0]]
+    miss = np.flatnonzero(val <= 0)
+    if miss.size:  # beyond the dilation's reach: the nearest route point, exactly
+        val = val.astype(float)
+        for a in range(0, miss.size, 256):
+            idx = miss[a:a + 256]
+            D = ((X[idx, None, :] - P[None, :, :]) ** 2).sum(axis=2)
+            val[idx] = s[D.argmin(axis=1)] + 1.0
     val = np.where(val > 0, val - 1.0, 0.0)
     j = np.rint(val * ((k - 1) / s[-1])).astype(np.intp)
     return np.minimum(np.maximum(j, 0), k - 1)

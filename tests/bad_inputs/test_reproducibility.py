@@ -92,16 +92,38 @@ def test_installed_packages_from_folder_names_are_the_metadata_files():
     assert {"numpy", "mlflow", "hydra-core", "rodexp"} <= set(got)
 
 
-def test_an_egg_info_without_version_in_its_name_is_read_from_its_metadata(tmp_path,
-                                                                          monkeypatch):
-    (tmp_path / "legacy_pkg.egg-info").mkdir()
-    (tmp_path / "legacy_pkg.egg-info" / "PKG-INFO").write_text(
-        "Metadata-Version: 1.1\nName: Legacy.Pkg\nVersion: 0.3.1\n")
-    (tmp_path / "Other_Thing-2.0+local.dist-info").mkdir()
+def test_unusual_metadata_folders_give_what_their_metadata_files_say(tmp_path, monkeypatch):
+    """Folders whose names do not carry name and version in the wheel form are read from
+    their metadata files: the list is the one importlib.metadata gives for the same path."""
+    def dist(folder: str, meta: str, text: str) -> None:
+        (tmp_path / folder).mkdir(parents=True)
+        (tmp_path / folder / meta).write_text(text)
+
+    dist("legacy_pkg.egg-info", "PKG-INFO", "Metadata-Version: 1.1\nName: Legacy.Pkg\n"
+         "Version: 0.3.1\n")
+    dist("my-pkg-1.0.dist-info", "METADATA", "Metadata-Version: 2.1\nName: my-pkg\n"
+         "Version: 1.0\n")
+    dist("Other_Thing-2.0+local.dist-info", "METADATA", "Metadata-Version: 2.1\n"
+         "Name: Other_Thing\nVersion: 2.0+local\n")
+    dist("eggy-2.0-py3.11.egg/EGG-INFO", "PKG-INFO", "Metadata-Version: 1.1\nName: eggy\n"
+         "Version: 2.0\n")
+    (tmp_path / "broken-0.1.dist-info").mkdir()  # no METADATA: not a distribution
     (tmp_path / "not-a-dist.txt").write_text("")
-    monkeypatch.setattr("sys.path", [str(tmp_path)])
+    path = [str(tmp_path), str(tmp_path / "eggy-2.0-py3.11.egg"), str(tmp_path / "missing")]
+    monkeypatch.setattr("sys.path", path)
+    expected: dict[str, str] = {}
+    for d in metadata.distributions(path=path):
+        try:
+            name = d.metadata.get("Name")
+        except Exception:  # noqa: BLE001 - newer importlib_metadata raises for no METADATA
+            continue
+        if name and environment._canonical(name) not in expected:
+            expected[environment._canonical(name)] = d.version
     environment.installed.cache_clear()
     try:
-        assert environment.installed() == {"legacy-pkg": "0.3.1", "other-thing": "2.0+local"}
+        got = environment.installed()
     finally:
         environment.installed.cache_clear()
+    assert got == dict(sorted(expected.items()))
+    assert got == {"eggy": "2.0", "legacy-pkg": "0.3.1", "my-pkg": "1.0",
+                   "other-thing": "2.0+local"}

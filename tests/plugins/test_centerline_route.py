@@ -335,3 +335,32 @@ def test_route_node_guess_starts_the_window_at_the_nearest_node():
     # degenerate routes: one point, or every point the same
     assert np.all(route_node_guess(P[:1], X, 50, 12) == 0)
     assert np.all(route_node_guess(np.repeat(P[:1], 5, axis=0), X, 50, 12) == 0)
+
+
+def test_route_node_guess_far_from_the_route_and_for_dense_chains():
+    """A pixel more than 8 grid cells from every route point (a dense chain on a wide rod:
+    cells of 1-2 px, or a pixel off the band) gets its nearest route point's node, and the
+    windowed search from the guesses finds a node about as near as the nearest; no pixels,
+    no guesses."""
+    from scipy.spatial import cKDTree
+
+    from rodexp.plugins.centerline import ordering
+    from rodexp.plugins.centerline.route import route_node_guess
+
+    P = np.column_stack([np.linspace(0.0, 1000.0, 1001), np.zeros(1001)])
+    assert route_node_guess(P, np.array([[500.0, 40.0]]), 100, 4)[0] == 50
+    rng = np.random.default_rng(5)
+    t = np.linspace(0.0, 1.0, 820)
+    P = np.column_stack([100 + 700 * t, 300 + 60 * np.sin(5 * t)])
+    X = np.round(P[rng.integers(0, len(P), 4000)] + rng.uniform(-8.5, 8.5, (4000, 2)))
+    for k in (300, 400):  # node spacing 2.6 and 2 px: grid cells of 1 px, the band 8.5
+        W = ordering.resample(P, k)
+        exact = cKDTree(W).query(X)[1]
+        g = route_node_guess(P, X, k, 13)
+        assert np.abs(g - exact).max() <= 5
+        # the window then finds the nearest node or one at most 1.5 px farther (without
+        # the exact fallback, pixels beyond the dilation's reach got node 0: 100s of px)
+        a = ordering.chain_assign(X.astype(np.float32), W, g, 3)
+        extra = np.linalg.norm(X - W[a], axis=1) - np.linalg.norm(X - W[exact], axis=1)
+        assert extra.max() <= 1.5 and np.mean(a != exact) <= 0.06
+    assert route_node_guess(P, np.zeros((0, 2)), 50, 12).shape == (0,)
