@@ -79,26 +79,55 @@ def lloyd(X: np.ndarray, C: np.ndarray, max_iter: int, tol: float, window: int =
     C = np.array(C, dtype=np.float64, copy=True)
     K = len(C)
     X32 = X.astype(np.float32)
-    xu, xv = X32[:, 0, None], X32[:, 1, None]
     scale = float(np.sqrt(X.var(axis=0).sum())) or 1.0
+    lim = tol * scale
     n_it = 0
     lab = lab0 if window > 0 else None
+    # once per call, not per iteration: contiguous columns (the bincount weights, the
+    # float32 coordinates) and the windowed search's (K, 2 window + 1) candidate table
+    # (the same table and float32 arithmetic as ``ordering.chain_assign``, so the same
+    # labels)
+    x0 = np.ascontiguousarray(X[:, 0])
+    x1 = np.ascontiguousarray(X[:, 1])
+    xu = np.ascontiguousarray(X32[:, 0, None])
+    xv = np.ascontiguousarray(X32[:, 1, None])
+    cand = None
+    if window > 0:
+        cand = np.clip(np.arange(K)[:, None] + np.arange(-window, window + 1)[None, :], 0,
+                       K - 1)
     for n_it in range(1, max_iter + 1):  # noqa: B007 - the count is returned
-        if window > 0:
-            lab = ordering.chain_assign(X32, C, lab, window)
+        if cand is not None and lab is not None:
+            Wf = C.astype(np.float32)
+            du = Wf[cand, 0][lab]
+            du -= xu
+            du *= du
+            dv = Wf[cand, 1][lab]
+            dv -= xv
+            dv *= dv
+            du += dv
+            lab = cand[lab, np.argmin(du, axis=1)]
+        elif cand is not None:  # the first search, exact
+            lab = ordering.chain_assign(X32, C, None, window)
         else:
             C32 = C.astype(np.float32)
             du = xu - C32[None, :, 0]
             dv = xv - C32[None, :, 1]
             lab = np.argmin(du * du + dv * dv, axis=1)
         cnt = np.bincount(lab, minlength=K).astype(float)
-        ok = cnt > 0
-        new = C.copy()
-        new[ok, 0] = np.bincount(lab, weights=X[:, 0], minlength=K)[ok] / cnt[ok]
-        new[ok, 1] = np.bincount(lab, weights=X[:, 1], minlength=K)[ok] / cnt[ok]
+        s0 = np.bincount(lab, weights=x0, minlength=K)
+        s1 = np.bincount(lab, weights=x1, minlength=K)
+        if cnt.all():
+            new = np.empty_like(C)
+            new[:, 0] = s0 / cnt
+            new[:, 1] = s1 / cnt
+        else:  # an empty cluster keeps its centre
+            ok = cnt > 0
+            new = C.copy()
+            new[ok, 0] = s0[ok] / cnt[ok]
+            new[ok, 1] = s1[ok] / cnt[ok]
         shift = float(np.max(np.abs(new - C)))
         C = new
-        if shift <= tol * scale:
+        if shift <= lim:
             break
     return C, n_it
 

@@ -446,6 +446,17 @@ def _median(a: np.ndarray) -> float:
         return float((p[k - 1] + p[k]) / 2)
 
 
+def _norm(v: np.ndarray) -> float:
+    """``float(np.linalg.norm(v))`` of a 1-D vector without np.linalg.norm's generic
+    overhead (it runs thousands of times per frame on 2-vectors): for float64 the same dot
+    product and a correctly rounded square root, so the same value; other dtypes go to
+    np.linalg.norm."""
+    v = np.asarray(v)
+    if v.dtype != np.float64 or v.ndim != 1:
+        return float(np.linalg.norm(v))
+    return math.sqrt(v.dot(v))
+
+
 def _path_length(P: np.ndarray) -> float:
     if len(P) < 2:
         return 0.0
@@ -460,7 +471,7 @@ def hermite(p0: np.ndarray, t0: np.ndarray, p1: np.ndarray, t1: np.ndarray,
     (end points excluded). (Magnitudes that fit a circular arc were tried: better on
     strongly turning gaps, worse on the common short ones, where the end directions are
     less sure.)"""
-    D = float(np.linalg.norm(p1 - p0))
+    D = _norm(p1 - p0)
     m = int(max(0, math.ceil(D / max(step, 1e-6)) - 1))
     if m == 0:
         return np.zeros((0, 2))
@@ -473,7 +484,7 @@ def hermite(p0: np.ndarray, t0: np.ndarray, p1: np.ndarray, t1: np.ndarray,
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
-    na, nb_ = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+    na, nb_ = _norm(a), _norm(b)
     if na < 1e-9 or nb_ < 1e-9:
         return 0.0
     c = float(a @ b) / (na * nb_)
@@ -499,7 +510,7 @@ def _direction(P: np.ndarray, k: int, skip: int = 0) -> np.ndarray:
             d = -d
     else:
         d = chord
-    nrm = float(np.linalg.norm(d))
+    nrm = _norm(d)
     return d / nrm if nrm > 1e-9 else np.array([1.0, 0.0])
 
 
@@ -583,7 +594,7 @@ def _points_at(q: np.ndarray, d: np.ndarray, markers: np.ndarray, reach: float,
     ahead of it (within ``max_angle`` of d)."""
     for m in markers:
         v = m - q
-        n = float(np.linalg.norm(v))
+        n = _norm(v)
         if n <= reach and (n < 1e-9 or float(v @ d) / n >= math.cos(max_angle)):
             return True
     return False
@@ -705,9 +716,9 @@ def _splice(polys: list, lengths: list[float], choice: int, cfg: RouteConfig, w:
         d_a = -_direction(Pc, kk, tip)  # travel direction into the piece at a
         d_b = _direction(Pc[::-1], kk, tip)  # travel direction out of the piece at b
         t_i = R[i] - R[i_in]
-        t_i = t_i / max(float(np.linalg.norm(t_i)), 1e-9)
+        t_i = t_i / max(_norm(t_i), 1e-9)
         t_o = R[min(K - 1, i + kk)] - R[i]
-        t_o = t_o / max(float(np.linalg.norm(t_o)), 1e-9)
+        t_o = t_o / max(_norm(t_o), 1e-9)
         H1 = hermite(R[i], t_i, Pc[0], d_a)
         H2 = hermite(Pc[-1], d_b, R[i], t_o)
         newP = np.vstack([R[:i + 1], H1, Pc, H2, R[i:]])
@@ -862,7 +873,7 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
         i1 = min(k_near, len(Q) - 1)
         i2 = min(k_far, len(Q) - 1)
         d = Q[i1] - Q[i2]
-        n_ = float(np.linalg.norm(d))
+        n_ = _norm(d)
         return d / n_ if n_ > 1e-9 else np.zeros(2)
 
     ymax = cfg.overlap_turn_rad
@@ -966,7 +977,7 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
             # direction is the chord from its far tip to the crossing
             Q = Pb[i] if e == 0 else Pb[i][::-1]
             d = Q[0] - Q[-1]
-            n_ = float(np.linalg.norm(d))
+            n_ = _norm(d)
             if n_ > 1e-9:
                 return S[0], d / n_, float(f)
         return S[0], _direction(S, kk), float(f)
@@ -994,7 +1005,7 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
                 pa, da = pts[a]
                 pb, db = pts[b]
                 chord = pb - pa
-                if np.linalg.norm(chord) < 1e-6:
+                if _norm(chord) < 1e-6:
                     ta, tb = _angle(da, -db), 0.0
                 else:
                     ta, tb = _angle(da, chord), _angle(chord, -db)
@@ -1111,7 +1122,7 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
             d = np.sqrt(((Pc[:, None, :] - E[None, :, :]) ** 2).sum(-1)).min(axis=1)
             k = int(np.argmin(d))
             if d[k] <= cfg.max_gap_w * w:
-                if np.linalg.norm(Pc[0] - Pc[-1]) < 2.0 * f:
+                if _norm(Pc[0] - Pc[-1]) < 2.0 * f:
                     Pc, Lc = Pc[:-1], Lc[:-1]  # the closing pixel repeats the first
                 polys[ci] = [np.roll(Pc, -k, axis=0), np.roll(Lc, -k)]
                 info["rings_opened"] = info.get("rings_opened", 0) + 1
@@ -1144,7 +1155,7 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
                 if ca == cb:
                     continue
                 g = pb - pa
-                D = float(np.linalg.norm(g))
+                D = _norm(g)
                 if D < 1e-6:
                     ta = tb = 0.0
                 else:
@@ -1246,8 +1257,8 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
             if lengths[ci] < cfg.min_piece_w * w:
                 continue
             a, b = Pc[0], Pc[-1]
-            d = min(np.linalg.norm(a - markers[0]) + np.linalg.norm(b - markers[1]),
-                    np.linalg.norm(a - markers[1]) + np.linalg.norm(b - markers[0]))
+            d = min(_norm(a - markers[0]) + _norm(b - markers[1]),
+                    _norm(a - markers[1]) + _norm(b - markers[0]))
             if d <= 2 * reach and (best is None or (d, -lengths[ci]) < best[0]):
                 best = ((d, -lengths[ci]), ci)
         if best is not None:
