@@ -269,7 +269,9 @@ def _neighbours(sk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     lab = np.full((h + 2) * W, -1, dtype=np.int32 if n < 2**31 - 1 else np.int64)
     at = (vv + 1) * W + (uu + 1)  # flat index of each pixel in the padded grid
     lab[at] = np.arange(n)
-    nb = np.empty((n, 8), dtype=np.int64)
+    # column-major: each direction's column is written, and reduced over per pixel
+    # (``_trace``), in one contiguous pass
+    nb = np.empty((n, 8), dtype=np.int64, order="F")
     for k, (dv, du) in enumerate(_DIRS):
         nb[:, k] = lab[at + (dv * W + du)]
     for k in range(4, 8):
@@ -297,11 +299,14 @@ def _trace(nb: np.ndarray) -> tuple[list[_Branch], np.ndarray, list[list[int]]]:
     valid = nb >= 0
     degv = valid.sum(axis=1)
     deg = degv.tolist()
-    srt = -np.sort(-nb, axis=1)  # valid neighbours first
-    n1 = srt[:, 0].tolist()
-    n2 = srt[:, 1].tolist()
-    nodes = np.flatnonzero(degv != 2).tolist()
-    node_nb = {p: [int(x) for x in nb[p][valid[p]]] for p in nodes}
+    # a pixel of degree 2 has two neighbours, n1 + n2 = the row's sum + its 6 entries of
+    # -1 (neighbour tables are symmetric): the walk leaves it by the one it did not come
+    # from, (n1 + n2) - prev
+    two = (nb.sum(axis=1) + (8 - degv)).tolist()
+    is_node_a = degv != 2
+    nodes = np.flatnonzero(is_node_a).tolist()
+    rows = nb[nodes].tolist()
+    node_nb = {p: [x for x in row if x >= 0] for p, row in zip(nodes, rows, strict=True)}
     cl = [-1] * n
     clusters: list[list[int]] = []
     for p in nodes:
@@ -317,47 +322,46 @@ def _trace(nb: np.ndarray) -> tuple[list[_Branch], np.ndarray, list[list[int]]]:
                         cl[y] = cid
                         stack.append(y)
             clusters.append(members)
-    is_node = (degv != 2).tolist()
+    is_node = is_node_a.tolist()
     seen_edge: set[tuple[int, int]] = set()
     branches: list[_Branch] = []
     walked: list[list[int]] = []
     for p in nodes:
-        vp = cl[p] if cl[p] >= 0 else -1 - p
+        clp = cl[p]
+        vp = clp if clp >= 0 else -1 - p
         for q in node_nb[p]:
-            if (p, q) in seen_edge or (cl[p] >= 0 and cl[p] == cl[q]):
+            if (p, q) in seen_edge or (clp >= 0 and clp == cl[q]):
                 continue
             path = [p, q]
+            add = path.append
             prev, cur = p, q
             while not is_node[cur]:
-                a = n1[cur]
-                nxt = n2[cur] if a == prev else a
-                prev, cur = cur, nxt
-                path.append(cur)
+                prev, cur = cur, two[cur] - prev
+                add(cur)
             walked.append(path)
-            seen_edge.add((path[-1], path[-2]))
+            seen_edge.add((cur, prev))
             vq = cl[cur] if cl[cur] >= 0 else -1 - cur
             branches.append(_Branch(path, vp, vq, 0.0))
         if deg[p] == 0:
             branches.append(_Branch([p], vp, vp, 0.0))
-    done_a = np.asarray(is_node, dtype=bool)
+    done_a = is_node_a.copy()
     if walked:  # every pixel of a branch between nodes is walked (marked here, once)
         done_a[np.concatenate(walked)] = True
-    done = done_a.tolist()
-    for p in np.flatnonzero(~done_a).tolist():  # rings without a node
-        if done[p]:
-            continue
-        path = [p]
-        done[p] = True
-        prev, cur = p, n1[p]
-        while not done[cur]:
-            done[cur] = True
-            path.append(cur)
-            a = n1[cur]
-            nxt = n2[cur] if a == prev else a
-            prev, cur = cur, nxt
-        path.append(p)
-        vid = -2 - n - len(branches)
-        branches.append(_Branch(path, vid, vid, 0.0))
+    if not done_a.all():
+        done = done_a.tolist()
+        for p in np.flatnonzero(~done_a).tolist():  # rings without a node
+            if done[p]:
+                continue
+            path = [p]
+            done[p] = True
+            prev, cur = p, int(nb[p].max())
+            while not done[cur]:
+                done[cur] = True
+                path.append(cur)
+                prev, cur = cur, two[cur] - prev
+            path.append(p)
+            vid = -2 - n - len(branches)
+            branches.append(_Branch(path, vid, vid, 0.0))
     return branches, np.asarray(cl), clusters
 
 
