@@ -213,7 +213,7 @@ def select_components(mask: np.ndarray, cfg: MaskConfig, markers: np.ndarray | N
     import cv2
 
     m8 = mask.astype(np.uint8, copy=False)
-    n, labels = cv2.connectedComponents(m8, connectivity=8)
+    n, labels = label_components(m8)
     info: dict[str, Any] = {"n_components": int(n - 1)}
     if n <= 2:
         return labels > 0, info
@@ -266,6 +266,18 @@ def select_components(mask: np.ndarray, cfg: MaskConfig, markers: np.ndarray | N
     lut[keep] = True
     info["n_components_kept"] = int(len(keep))
     return lut[labels], info
+
+
+def label_components(m8: np.ndarray) -> tuple[int, np.ndarray]:
+    """``cv2.connectedComponents(m8, connectivity=8)`` of the uint8 mask ``m8``: (number of
+    labels with the background, labels (H, W)). The labels are 16-bit where they fit (fewer
+    than 65535 foreground pixels, so fewer labels): the same labelling at about two thirds
+    of the cost of 32-bit labels on a cable mask."""
+    import cv2
+
+    if cv2.countNonZero(m8) < 65535:
+        return cv2.connectedComponents(m8, connectivity=8, ltype=cv2.CV_16U)
+    return cv2.connectedComponents(m8, connectivity=8)
 
 
 def _component_max(dt: np.ndarray, labels: np.ndarray, index: np.ndarray) -> np.ndarray:

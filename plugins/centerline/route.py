@@ -1281,8 +1281,10 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
     if mk_arr is not None and len(skel):
         # with markers, pieces the route does not touch are not counted as rod (clutter
         # the mask step kept); without markers (a mask of the cable) every piece is rod
-        n_lab, lab = cv2.connectedComponents(small.view(np.uint8) if small.flags.c_contiguous
-                                             else small.astype(np.uint8), connectivity=8)
+        from .mask import label_components
+
+        n_lab, lab = label_components(small.view(np.uint8) if small.flags.c_contiguous
+                                      else small.astype(np.uint8))
         if n_lab > 2:
             def labels_at(Q: np.ndarray) -> np.ndarray:
                 g = np.round((Q - off) / f).astype(int)
