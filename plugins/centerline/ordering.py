@@ -27,6 +27,7 @@ __all__ = [
     "regularize",
     "resample",
     "self_crossings",
+    "segment_lengths",
     "spacing_spread",
 ]
 
@@ -34,8 +35,21 @@ __all__ = [
 def arc_length(P: np.ndarray) -> np.ndarray:
     """(K,) cumulative arc length of the polyline P (K, 2), starting at 0."""
     P = np.asarray(P, dtype=float)
-    seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(seg)])
+    return np.concatenate([[0.0], np.cumsum(segment_lengths(P))])
+
+
+def segment_lengths(P: np.ndarray) -> np.ndarray:
+    """(K - 1,) lengths of the steps of the float polyline P (K, 2): the values of
+    ``np.linalg.norm(np.diff(P, axis=0), axis=1)`` (a row's two squares summed, the root),
+    computed per coordinate column, without reductions over rows of two."""
+    if P.ndim != 2 or P.shape[1] != 2 or P.dtype != np.float64:
+        return np.linalg.norm(np.diff(P, axis=0), axis=1)
+    du = np.diff(P[:, 0])
+    dv = np.diff(P[:, 1])
+    du *= du
+    dv *= dv
+    du += dv
+    return np.sqrt(du, out=du)
 
 
 def resample(P: np.ndarray, n: int) -> np.ndarray:

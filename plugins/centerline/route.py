@@ -371,7 +371,9 @@ def route_labels(rt: Route, k: int) -> np.ndarray:
     P = rt.points
     if len(P) < 2:
         return np.full(k, SKELETON)
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+    from .ordering import segment_lengths
+
+    s = np.concatenate([[0.0], np.cumsum(segment_lengths(np.asarray(P, dtype=float)))])
     t = np.linspace(0.0, s[-1], k)
     idx = np.clip(np.searchsorted(s, t), 0, len(P) - 1)
     return np.asarray(rt.labels)[idx]
@@ -400,29 +402,34 @@ def route_node_guess(points: np.ndarray, X: np.ndarray, k: int, cell: int) -> np
         return np.zeros(0, dtype=np.intp)
     if len(P) < 2 or k < 2:
         return np.zeros(len(X), dtype=np.intp)
-    d = np.diff(P, axis=0)
-    s = np.concatenate([[0.0], np.cumsum(np.sqrt((d * d).sum(axis=1)))])
+    # per coordinate column, not per (n, 2) row: the same values (a row's two squares
+    # summed, minima), without reductions over rows of two
+    du, dv = np.diff(P[:, 0]), np.diff(P[:, 1])
+    s = np.concatenate([[0.0], np.cumsum(np.sqrt(du * du + dv * dv))])
     if s[-1] <= 0:
         return np.zeros(len(X), dtype=np.intp)
     # at most half a node spacing: the guess then lies within about a node of the nearest
     cell = max(1, min(int(cell), int(0.5 * s[-1] / (k - 1))))
-    lo = np.floor(np.minimum(P.min(axis=0), X.min(axis=0))) - cell
+    lo = np.floor(np.array([min(P[:, 0].min(), X[:, 0].min()),
+                            min(P[:, 1].min(), X[:, 1].min())])) - cell
     gp = np.floor((P - lo) / cell).astype(np.intp)
     gx = np.floor((X - lo) / cell).astype(np.intp)
     H = int(max(gp[:, 1].max(), gx[:, 1].max())) + 2
     W = int(max(gp[:, 0].max(), gx[:, 0].max())) + 2
     # each cell holds its route point's arc length + 1 (0: none); cells without one take
     # the largest of their 3 x 3 neighbourhood, repeated until every pixel's cell has one
-    # (a pixel lies within w / 2 + 2 px of the route: a few cells)
+    # (a pixel lies within w / 2 + 2 px of the route: a few cells); cells read by flat
+    # index
     grid = np.zeros((H, W), dtype=np.float32)
     grid[gp[:, 1], gp[:, 0]] = s + 1.0
-    val = grid[gx[:, 1], gx[:, 0]]
+    at = gx[:, 1] * W + gx[:, 0]
+    val = np.take(grid.ravel(), at)
     ker = np.ones((3, 3), np.uint8)
     for _ in range(8):
         if val.min() > 0:
             break
         grid = np.where(grid > 0, grid, cv2.dilate(grid, ker))
-        val = grid[gx[:, 1], gx[:, 0]]
+        val = np.take(grid.ravel(), at)
     miss = np.flatnonzero(val <= 0)
     if miss.size:  # beyond the dilation's reach: the nearest route point, exactly
         val = val.astype(float)
