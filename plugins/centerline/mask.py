@@ -411,8 +411,19 @@ def _pixels(keep: np.ndarray, offset: tuple[int, int]) -> np.ndarray:
     pts = cv2.findNonZero(m8)  # raster order, as np.nonzero
     if pts is None:
         return np.zeros((0, 2))
-    # int32 + float64 -> float64 in one pass (the same values as astype, then +)
-    return np.add(pts.reshape(-1, 2), np.asarray(offset, dtype=float))
+    return offset_pixels(pts, offset)
+
+
+def offset_pixels(pts: np.ndarray, offset: Any) -> np.ndarray:
+    """(n, 2) float64 pixels: the integer points ``pts`` (n, 1, 2) or (n, 2) of
+    ``cv2.findNonZero`` plus ``offset`` (2,). The same values as ``np.add(pts, offset)``,
+    added per column: a broadcast add over rows of two runs its inner loop once per row,
+    four times the cost here."""
+    off = np.asarray(offset, dtype=float)
+    x = pts.reshape(-1, 2).astype(np.float64)
+    x[:, 0] += off[0]
+    x[:, 1] += off[1]
+    return x
 
 
 def mask_loops(keep: np.ndarray, min_hole_px: int = 4) -> int:

@@ -61,7 +61,7 @@ import numpy as np
 from rodexp.interfaces import ObservationError, Plugin
 
 from . import ordering
-from .mask import MaskConfig, Prepared, mask_loops, prepare
+from .mask import MaskConfig, Prepared, mask_loops, offset_pixels, prepare
 from .plausibility import PlausibilityConfig, check, learned_length, measure
 from .route import Route, RouteConfig, route
 
@@ -356,8 +356,7 @@ class BaseExtractor(Plugin):
             band = cv2.resize(band, (band.shape[1] * fd, band.shape[0] * fd),
                               interpolation=cv2.INTER_NEAREST)
         sel = cv2.findNonZero(cv2.bitwise_and(m8, band[:h, :w]))
-        # int32 + float64 -> float64 in one pass (the same values as astype, then +)
-        rt.pixels = np.add(sel.reshape(-1, 2), off) if sel is not None else prep.pixels
+        rt.pixels = offset_pixels(sel, off) if sel is not None else prep.pixels
         return rt
 
     def _curve_by_pieces(self, prep: Prepared, info: dict, reference_px) -> np.ndarray:
