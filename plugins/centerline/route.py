@@ -110,6 +110,7 @@ The route is in frame pixels (u, v), one point per skeleton pixel (times f), wit
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -552,6 +553,13 @@ def _matchings_of(items: list[int]):
             yield [(a, j)] + sub
 
 
+@functools.cache
+def _matchings_list(k: int) -> tuple[tuple[tuple[int, ...], ...], ...]:
+    """Every matching of the items 0 .. k - 1 into pairs and singletons, in
+    ``_matchings_of``'s order: enumerated once per k (crossings meet 2 to 8 ports)."""
+    return tuple(tuple(m) for m in _matchings_of(list(range(k))))
+
+
 def _pair_ports(cost: np.ndarray, single: np.ndarray, max_cost: float,
                 runner_up: list | None = None) -> list[tuple[int, int]]:
     """Pairs of least total cost: cost (k, k) of pairing two ports, single (k,) of leaving
@@ -564,14 +572,17 @@ def _pair_ports(cost: np.ndarray, single: np.ndarray, max_cost: float,
     single = np.asarray(single, dtype=float)
     if k <= 8:
         found = []  # (total cost, pairs)
-        for m in _matchings_of(list(range(k))):
+        # Python floats (the same values as the float64 entries, added in the same order)
+        cl = np.asarray(cost, dtype=float).tolist()
+        sl = single.tolist()
+        for m in _matchings_list(k):
             c = 0.0
             ok = True
             for t in m:
                 if len(t) == 1:
-                    c += single[t[0]]
+                    c += sl[t[0]]
                 else:
-                    cij = cost[t[0], t[1]]
+                    cij = cl[t[0]][t[1]]
                     if cij > max_cost:
                         ok = False
                         break
