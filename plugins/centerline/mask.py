@@ -216,6 +216,8 @@ def select_components(mask: np.ndarray, cfg: MaskConfig, markers: np.ndarray | N
     n, labels = label_components(m8)
     info: dict[str, Any] = {"n_components": int(n - 1)}
     if n <= 2:
+        if mask.dtype == bool:  # m8 is a fresh 0/1 copy: labels > 0 is m8 itself
+            return m8.view(bool), info
         return labels > 0, info
     areas = np.bincount(labels.ravel(), minlength=n).astype(float)
     areas[0] = 0
