@@ -120,6 +120,9 @@ def batch_som(X: np.ndarray, W: np.ndarray, sigmas, fixed: np.ndarray | None = N
     pin = fixed is not None and bool(np.any(fixed))
     K = len(W)
     xu, xv = X[:, 0, None], X[:, 1, None]
+    # the bincount weights as bincount converts them (float64, contiguous), once per call
+    x0 = X[:, 0].astype(np.float64)
+    x1 = X[:, 1].astype(np.float64)
     bmu = bmu0 if window > 0 else None
     for sigma in sigmas:
         if window > 0:
@@ -131,8 +134,8 @@ def batch_som(X: np.ndarray, W: np.ndarray, sigmas, fixed: np.ndarray | None = N
             dv = xv - Wf[None, :, 1]
             bmu = np.argmin(du * du + dv * dv, axis=1)
         cnt = np.bincount(bmu, minlength=K).astype(float)
-        sx = np.bincount(bmu, weights=X[:, 0], minlength=K)
-        sy = np.bincount(bmu, weights=X[:, 1], minlength=K)
+        sx = np.bincount(bmu, weights=x0, minlength=K)
+        sy = np.bincount(bmu, weights=x1, minlength=K)
         h = _neighbourhood(K, float(sigma))
         den = h @ cnt
         ok = den > 1e-12
