@@ -213,11 +213,20 @@ def select_components(mask: np.ndarray, cfg: MaskConfig, markers: np.ndarray | N
     import cv2
 
     m8 = mask.astype(np.uint8, copy=False)
+    # one component (or none), the common case, without labelling: each 8-connected
+    # component has exactly one outer border, the top level of RETR_CCOMP's two-level
+    # hierarchy (a piece inside a hole of another is top level too), found at about a
+    # third of the labelling's cost; the mask is then kept as it is
+    _, hier = cv2.findContours(m8, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    n_top = 0 if hier is None else int(np.count_nonzero(hier[0][:, 3] < 0))
+    if n_top <= 1:
+        one = {"n_components": n_top}
+        if mask.dtype == bool:  # m8 is a fresh 0/1 copy of the mask
+            return m8.view(bool), one
+        return m8 != 0, one
     n, labels = label_components(m8)
     info: dict[str, Any] = {"n_components": int(n - 1)}
     if n <= 2:
-        if mask.dtype == bool:  # m8 is a fresh 0/1 copy: labels > 0 is m8 itself
-            return m8.view(bool), info
         return labels > 0, info
     areas = np.bincount(labels.ravel(), minlength=n).astype(float)
     areas[0] = 0
