@@ -364,3 +364,75 @@ def test_route_node_guess_far_from_the_route_and_for_dense_chains():
         extra = np.linalg.norm(X - W[a], axis=1) - np.linalg.norm(X - W[exact], axis=1)
         assert extra.max() <= 1.5 and np.mean(a != exact) <= 0.06
     assert route_node_guess(P, np.zeros((0, 2)), 50, 12).shape == (0,)
+
+
+def _random_masks(n: int, seed: int = 0):
+    """Random bool masks: discs, rings and lines (some touching the border), speckle."""
+    rng = np.random.default_rng(seed)
+    for i in range(n):
+        h, w = int(rng.integers(1, 60)), int(rng.integers(1, 60))
+        m = np.zeros((h, w), np.uint8)
+        for _ in range(int(rng.integers(0, 4))):
+            cv2.circle(m, (int(rng.integers(-5, w + 5)), int(rng.integers(-5, h + 5))),
+                       int(rng.integers(1, 25)), 1, int(rng.integers(-1, 6)))
+            cv2.line(m, (int(rng.integers(-5, w + 5)), int(rng.integers(-5, h + 5))),
+                     (int(rng.integers(-5, w + 5)), int(rng.integers(-5, h + 5))), 1,
+                     int(rng.integers(1, 5)))
+        if i % 3 == 0:
+            m[rng.random((h, w)) < 0.03] = 1
+        yield m > 0
+
+
+def test_component_shortcuts_match_labelling():
+    """select_components' shortcuts (one top-level contour = one component; 16-bit labels)
+    give exactly what 32-bit labelling gives: the same count and the same kept mask."""
+    from rodexp.plugins.centerline.mask import MaskConfig, label_components, select_components
+
+    cfg = MaskConfig()
+    n_single = n_multi = 0
+    for m in _random_masks(600):
+        m8 = m.astype(np.uint8)
+        n_ref, lab_ref = cv2.connectedComponents(m8, connectivity=8)
+        n16, lab16 = label_components(m8)
+        assert n16 == n_ref and np.array_equal(lab16, lab_ref)
+        for mm in (m, m8 * 255):
+            keep, info = select_components(mm, cfg, None, extra_frac=0.01)
+            assert info["n_components"] == n_ref - 1
+            assert keep.dtype == bool and keep.shape == m.shape
+            if n_ref <= 2:
+                assert np.array_equal(keep, lab_ref > 0)
+        n_single += n_ref <= 2
+        n_multi += n_ref > 2
+    assert n_single > 100 and n_multi > 100  # both paths were exercised
+
+
+def test_trace_walks_every_pixel_once():
+    """route._trace on random skeletons (rings without a node included): every skeleton
+    pixel lies on exactly one branch, except nodes (ends and junction pixels), and
+    consecutive pixels of a branch are neighbours."""
+    from skimage.morphology import skeletonize
+
+    from rodexp.plugins.centerline.route import _neighbours, _trace
+
+    rings = []
+    for r in range(3, 15):  # plain rings: skeletons without any node
+        ring = np.zeros((40, 40), np.uint8)
+        cv2.circle(ring, (20, 20), r, 1, 1 + r % 3)
+        rings.append(ring > 0)
+    n_rings = 0
+    for m in [*rings, *_random_masks(300, seed=1)]:
+        pix, nb = _neighbours(skeletonize(m))
+        branches, cl, _ = _trace(nb)
+        deg = (nb >= 0).sum(axis=1)
+        count = np.zeros(len(nb), int)
+        for b in branches:
+            inner = b.px[1:-1] if len(b.px) > 1 else b.px
+            if b.a == b.b and b.a < -1 - len(nb):  # a ring: starts and ends on one pixel
+                n_rings += 1
+                inner = b.px[:-1]
+            np.add.at(count, inner, 1)
+            for p, q in zip(b.px[:-1], b.px[1:], strict=True):
+                assert q in nb[p]
+        assert np.all(count[deg == 2] == 1)
+        assert np.array_equal(count[deg != 2], (deg[deg != 2] == 0).astype(int))
+    assert n_rings >= len(rings)
