@@ -260,10 +260,25 @@ def skeleton_of(mask: np.ndarray, f: int) -> tuple[np.ndarray, np.ndarray]:
 _DIRS = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
 
 
+def _nonzero(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.nonzero`` of the 2-D bool image (rows, columns as intp, raster order) by
+    ``cv2.findNonZero`` (the same raster order; a tenth of np.nonzero's cost on a
+    skeleton)."""
+    import cv2
+
+    if img.dtype != bool or img.ndim != 2 or not img.flags.c_contiguous or not img.size:
+        return np.nonzero(img)
+    pts = cv2.findNonZero(img.view(np.uint8))
+    if pts is None:
+        return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    pts = pts.reshape(-1, 2)
+    return pts[:, 1].astype(np.intp), pts[:, 0].astype(np.intp)
+
+
 def _neighbours(sk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Skeleton pixels (n, 2) as (v, u) and their neighbour table (n, 8) (-1: none); a
     diagonal neighbour is left out when a side neighbour connects to it as well."""
-    vv, uu = np.nonzero(sk)
+    vv, uu = _nonzero(sk)
     n = len(vv)
     h, w = sk.shape
     W = w + 2
