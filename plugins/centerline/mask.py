@@ -213,7 +213,18 @@ def select_components(mask: np.ndarray, cfg: MaskConfig, markers: np.ndarray | N
     import cv2
 
     m8 = mask.astype(np.uint8, copy=False)
-    n, labels = cv2.connectedComponents(m8, connectivity=8)
+    # one component (or none), the common case, without labelling: each 8-connected
+    # component has exactly one outer border, the top level of RETR_CCOMP's two-level
+    # hierarchy (a piece inside a hole of another is top level too), found at about a
+    # third of the labelling's cost; the mask is then kept as it is
+    _, hier = cv2.findContours(m8, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    n_top = 0 if hier is None else int(np.count_nonzero(hier[0][:, 3] < 0))
+    if n_top <= 1:
+        one = {"n_components": n_top}
+        if mask.dtype == bool:  # m8 is a fresh 0/1 copy of the mask
+            return m8.view(bool), one
+        return m8 != 0, one
+    n, labels = label_components(m8)
     info: dict[str, Any] = {"n_components": int(n - 1)}
     if n <= 2:
         return labels > 0, info
@@ -266,6 +277,18 @@ def select_components(mask: np.ndarray, cfg: MaskConfig, markers: np.ndarray | N
     lut[keep] = True
     info["n_components_kept"] = int(len(keep))
     return lut[labels], info
+
+
+def label_components(m8: np.ndarray) -> tuple[int, np.ndarray]:
+    """``cv2.connectedComponents(m8, connectivity=8)`` of the uint8 mask ``m8``: (number of
+    labels with the background, labels (H, W)). The labels are 16-bit where they fit (fewer
+    than 65535 foreground pixels, so fewer labels): the same labelling at about two thirds
+    of the cost of 32-bit labels on a cable mask."""
+    import cv2
+
+    if cv2.countNonZero(m8) < 65535:
+        return cv2.connectedComponents(m8, connectivity=8, ltype=cv2.CV_16U)
+    return cv2.connectedComponents(m8, connectivity=8)
 
 
 def _component_max(dt: np.ndarray, labels: np.ndarray, index: np.ndarray) -> np.ndarray:
@@ -399,8 +422,19 @@ def _pixels(keep: np.ndarray, offset: tuple[int, int]) -> np.ndarray:
     pts = cv2.findNonZero(m8)  # raster order, as np.nonzero
     if pts is None:
         return np.zeros((0, 2))
-    # int32 + float64 -> float64 in one pass (the same values as astype, then +)
-    return np.add(pts.reshape(-1, 2), np.asarray(offset, dtype=float))
+    return offset_pixels(pts, offset)
+
+
+def offset_pixels(pts: np.ndarray, offset: Any) -> np.ndarray:
+    """(n, 2) float64 pixels: the integer points ``pts`` (n, 1, 2) or (n, 2) of
+    ``cv2.findNonZero`` plus ``offset`` (2,). The same values as ``np.add(pts, offset)``,
+    added per column: a broadcast add over rows of two runs its inner loop once per row,
+    four times the cost here."""
+    off = np.asarray(offset, dtype=float)
+    x = pts.reshape(-1, 2).astype(np.float64)
+    x[:, 0] += off[0]
+    x[:, 1] += off[1]
+    return x
 
 
 def mask_loops(keep: np.ndarray, min_hole_px: int = 4) -> int:

@@ -27,6 +27,7 @@ __all__ = [
     "regularize",
     "resample",
     "self_crossings",
+    "segment_lengths",
     "spacing_spread",
 ]
 
@@ -34,8 +35,21 @@ __all__ = [
 def arc_length(P: np.ndarray) -> np.ndarray:
     """(K,) cumulative arc length of the polyline P (K, 2), starting at 0."""
     P = np.asarray(P, dtype=float)
-    seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(seg)])
+    return np.concatenate([[0.0], np.cumsum(segment_lengths(P))])
+
+
+def segment_lengths(P: np.ndarray) -> np.ndarray:
+    """(K - 1,) lengths of the steps of the float polyline P (K, 2): the values of
+    ``np.linalg.norm(np.diff(P, axis=0), axis=1)`` (a row's two squares summed, the root),
+    computed per coordinate column, without reductions over rows of two."""
+    if P.ndim != 2 or P.shape[1] != 2 or P.dtype != np.float64:
+        return np.linalg.norm(np.diff(P, axis=0), axis=1)
+    du = np.diff(P[:, 0])
+    dv = np.diff(P[:, 1])
+    du *= du
+    dv *= dv
+    du += dv
+    return np.sqrt(du, out=du)
 
 
 def resample(P: np.ndarray, n: int) -> np.ndarray:
@@ -109,14 +123,15 @@ def chain_assign(X: np.ndarray, W: np.ndarray, prev: np.ndarray | None,
     X = np.asarray(X)
     Wf = np.asarray(W, dtype=np.float32)
     dt = np.result_type(X.dtype, np.float32)  # the dtype of X - Wf
-    du = Wf[cand, 0][prev].astype(dt, copy=False)
+    # (rows gathered with np.take: a third of the cost of fancy indexing on these sizes)
+    du = np.take(Wf[cand, 0], prev, axis=0).astype(dt, copy=False)
     du -= X[:, 0, None]
     du *= du
-    dv = Wf[cand, 1][prev].astype(dt, copy=False)
+    dv = np.take(Wf[cand, 1], prev, axis=0).astype(dt, copy=False)
     dv -= X[:, 1, None]
     dv *= dv
     du += dv
-    return cand[prev, np.argmin(du, axis=1)]
+    return np.take(cand.ravel(), np.asarray(prev) * cand.shape[1] + np.argmin(du, axis=1))
 
 
 def _nearest_brute(X: np.ndarray, W: np.ndarray, chunk: int = 2048) -> np.ndarray:

@@ -110,6 +110,7 @@ The route is in frame pixels (u, v), one point per skeleton pixel (times f), wit
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -259,17 +260,34 @@ def skeleton_of(mask: np.ndarray, f: int) -> tuple[np.ndarray, np.ndarray]:
 _DIRS = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
 
 
+def _nonzero(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.nonzero`` of the 2-D bool image (rows, columns as intp, raster order) by
+    ``cv2.findNonZero`` (the same raster order; a tenth of np.nonzero's cost on a
+    skeleton)."""
+    import cv2
+
+    if img.dtype != bool or img.ndim != 2 or not img.flags.c_contiguous or not img.size:
+        return np.nonzero(img)
+    pts = cv2.findNonZero(img.view(np.uint8))
+    if pts is None:
+        return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    pts = pts.reshape(-1, 2)
+    return pts[:, 1].astype(np.intp), pts[:, 0].astype(np.intp)
+
+
 def _neighbours(sk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Skeleton pixels (n, 2) as (v, u) and their neighbour table (n, 8) (-1: none); a
     diagonal neighbour is left out when a side neighbour connects to it as well."""
-    vv, uu = np.nonzero(sk)
+    vv, uu = _nonzero(sk)
     n = len(vv)
     h, w = sk.shape
     W = w + 2
     lab = np.full((h + 2) * W, -1, dtype=np.int32 if n < 2**31 - 1 else np.int64)
     at = (vv + 1) * W + (uu + 1)  # flat index of each pixel in the padded grid
     lab[at] = np.arange(n)
-    nb = np.empty((n, 8), dtype=np.int64)
+    # column-major: each direction's column is written, and reduced over per pixel
+    # (``_trace``), in one contiguous pass
+    nb = np.empty((n, 8), dtype=np.int64, order="F")
     for k, (dv, du) in enumerate(_DIRS):
         nb[:, k] = lab[at + (dv * W + du)]
     for k in range(4, 8):
@@ -297,11 +315,14 @@ def _trace(nb: np.ndarray) -> tuple[list[_Branch], np.ndarray, list[list[int]]]:
     valid = nb >= 0
     degv = valid.sum(axis=1)
     deg = degv.tolist()
-    srt = -np.sort(-nb, axis=1)  # valid neighbours first
-    n1 = srt[:, 0].tolist()
-    n2 = srt[:, 1].tolist()
-    nodes = np.flatnonzero(degv != 2).tolist()
-    node_nb = {p: [int(x) for x in nb[p][valid[p]]] for p in nodes}
+    # a pixel of degree 2 has two neighbours, n1 + n2 = the row's sum + its 6 entries of
+    # -1 (neighbour tables are symmetric): the walk leaves it by the one it did not come
+    # from, (n1 + n2) - prev
+    two = (nb.sum(axis=1) + (8 - degv)).tolist()
+    is_node_a = degv != 2
+    nodes = np.flatnonzero(is_node_a).tolist()
+    rows = nb[nodes].tolist()
+    node_nb = {p: [x for x in row if x >= 0] for p, row in zip(nodes, rows, strict=True)}
     cl = [-1] * n
     clusters: list[list[int]] = []
     for p in nodes:
@@ -317,47 +338,46 @@ def _trace(nb: np.ndarray) -> tuple[list[_Branch], np.ndarray, list[list[int]]]:
                         cl[y] = cid
                         stack.append(y)
             clusters.append(members)
-    is_node = (degv != 2).tolist()
+    is_node = is_node_a.tolist()
     seen_edge: set[tuple[int, int]] = set()
     branches: list[_Branch] = []
     walked: list[list[int]] = []
     for p in nodes:
-        vp = cl[p] if cl[p] >= 0 else -1 - p
+        clp = cl[p]
+        vp = clp if clp >= 0 else -1 - p
         for q in node_nb[p]:
-            if (p, q) in seen_edge or (cl[p] >= 0 and cl[p] == cl[q]):
+            if (p, q) in seen_edge or (clp >= 0 and clp == cl[q]):
                 continue
             path = [p, q]
+            add = path.append
             prev, cur = p, q
             while not is_node[cur]:
-                a = n1[cur]
-                nxt = n2[cur] if a == prev else a
-                prev, cur = cur, nxt
-                path.append(cur)
+                prev, cur = cur, two[cur] - prev
+                add(cur)
             walked.append(path)
-            seen_edge.add((path[-1], path[-2]))
+            seen_edge.add((cur, prev))
             vq = cl[cur] if cl[cur] >= 0 else -1 - cur
             branches.append(_Branch(path, vp, vq, 0.0))
         if deg[p] == 0:
             branches.append(_Branch([p], vp, vp, 0.0))
-    done_a = np.asarray(is_node, dtype=bool)
+    done_a = is_node_a.copy()
     if walked:  # every pixel of a branch between nodes is walked (marked here, once)
         done_a[np.concatenate(walked)] = True
-    done = done_a.tolist()
-    for p in np.flatnonzero(~done_a).tolist():  # rings without a node
-        if done[p]:
-            continue
-        path = [p]
-        done[p] = True
-        prev, cur = p, n1[p]
-        while not done[cur]:
-            done[cur] = True
-            path.append(cur)
-            a = n1[cur]
-            nxt = n2[cur] if a == prev else a
-            prev, cur = cur, nxt
-        path.append(p)
-        vid = -2 - n - len(branches)
-        branches.append(_Branch(path, vid, vid, 0.0))
+    if not done_a.all():
+        done = done_a.tolist()
+        for p in np.flatnonzero(~done_a).tolist():  # rings without a node
+            if done[p]:
+                continue
+            path = [p]
+            done[p] = True
+            prev, cur = p, int(nb[p].max())
+            while not done[cur]:
+                done[cur] = True
+                path.append(cur)
+                prev, cur = cur, two[cur] - prev
+            path.append(p)
+            vid = -2 - n - len(branches)
+            branches.append(_Branch(path, vid, vid, 0.0))
     return branches, np.asarray(cl), clusters
 
 
@@ -367,7 +387,9 @@ def route_labels(rt: Route, k: int) -> np.ndarray:
     P = rt.points
     if len(P) < 2:
         return np.full(k, SKELETON)
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+    from .ordering import segment_lengths
+
+    s = np.concatenate([[0.0], np.cumsum(segment_lengths(np.asarray(P, dtype=float)))])
     t = np.linspace(0.0, s[-1], k)
     idx = np.clip(np.searchsorted(s, t), 0, len(P) - 1)
     return np.asarray(rt.labels)[idx]
@@ -396,29 +418,34 @@ def route_node_guess(points: np.ndarray, X: np.ndarray, k: int, cell: int) -> np
         return np.zeros(0, dtype=np.intp)
     if len(P) < 2 or k < 2:
         return np.zeros(len(X), dtype=np.intp)
-    d = np.diff(P, axis=0)
-    s = np.concatenate([[0.0], np.cumsum(np.sqrt((d * d).sum(axis=1)))])
+    # per coordinate column, not per (n, 2) row: the same values (a row's two squares
+    # summed, minima), without reductions over rows of two
+    du, dv = np.diff(P[:, 0]), np.diff(P[:, 1])
+    s = np.concatenate([[0.0], np.cumsum(np.sqrt(du * du + dv * dv))])
     if s[-1] <= 0:
         return np.zeros(len(X), dtype=np.intp)
     # at most half a node spacing: the guess then lies within about a node of the nearest
     cell = max(1, min(int(cell), int(0.5 * s[-1] / (k - 1))))
-    lo = np.floor(np.minimum(P.min(axis=0), X.min(axis=0))) - cell
+    lo = np.floor(np.array([min(P[:, 0].min(), X[:, 0].min()),
+                            min(P[:, 1].min(), X[:, 1].min())])) - cell
     gp = np.floor((P - lo) / cell).astype(np.intp)
     gx = np.floor((X - lo) / cell).astype(np.intp)
     H = int(max(gp[:, 1].max(), gx[:, 1].max())) + 2
     W = int(max(gp[:, 0].max(), gx[:, 0].max())) + 2
     # each cell holds its route point's arc length + 1 (0: none); cells without one take
     # the largest of their 3 x 3 neighbourhood, repeated until every pixel's cell has one
-    # (a pixel lies within w / 2 + 2 px of the route: a few cells)
+    # (a pixel lies within w / 2 + 2 px of the route: a few cells); cells read by flat
+    # index
     grid = np.zeros((H, W), dtype=np.float32)
     grid[gp[:, 1], gp[:, 0]] = s + 1.0
-    val = grid[gx[:, 1], gx[:, 0]]
+    at = gx[:, 1] * W + gx[:, 0]
+    val = np.take(grid.ravel(), at)
     ker = np.ones((3, 3), np.uint8)
     for _ in range(8):
         if val.min() > 0:
             break
         grid = np.where(grid > 0, grid, cv2.dilate(grid, ker))
-        val = grid[gx[:, 1], gx[:, 0]]
+        val = np.take(grid.ravel(), at)
     miss = np.flatnonzero(val <= 0)
     if miss.size:  # beyond the dilation's reach: the nearest route point, exactly
         val = val.astype(float)
@@ -446,6 +473,17 @@ def _median(a: np.ndarray) -> float:
         return float((p[k - 1] + p[k]) / 2)
 
 
+def _norm(v: np.ndarray) -> float:
+    """``float(np.linalg.norm(v))`` of a 1-D vector without np.linalg.norm's generic
+    overhead (it runs thousands of times per frame on 2-vectors): for float64 the same dot
+    product and a correctly rounded square root, so the same value; other dtypes go to
+    np.linalg.norm."""
+    v = np.asarray(v)
+    if v.dtype != np.float64 or v.ndim != 1:
+        return float(np.linalg.norm(v))
+    return math.sqrt(v.dot(v))
+
+
 def _path_length(P: np.ndarray) -> float:
     if len(P) < 2:
         return 0.0
@@ -460,7 +498,7 @@ def hermite(p0: np.ndarray, t0: np.ndarray, p1: np.ndarray, t1: np.ndarray,
     (end points excluded). (Magnitudes that fit a circular arc were tried: better on
     strongly turning gaps, worse on the common short ones, where the end directions are
     less sure.)"""
-    D = float(np.linalg.norm(p1 - p0))
+    D = _norm(p1 - p0)
     m = int(max(0, math.ceil(D / max(step, 1e-6)) - 1))
     if m == 0:
         return np.zeros((0, 2))
@@ -473,7 +511,7 @@ def hermite(p0: np.ndarray, t0: np.ndarray, p1: np.ndarray, t1: np.ndarray,
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
-    na, nb_ = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+    na, nb_ = _norm(a), _norm(b)
     if na < 1e-9 or nb_ < 1e-9:
         return 0.0
     c = float(a @ b) / (na * nb_)
@@ -499,7 +537,7 @@ def _direction(P: np.ndarray, k: int, skip: int = 0) -> np.ndarray:
             d = -d
     else:
         d = chord
-    nrm = float(np.linalg.norm(d))
+    nrm = _norm(d)
     return d / nrm if nrm > 1e-9 else np.array([1.0, 0.0])
 
 
@@ -530,6 +568,13 @@ def _matchings_of(items: list[int]):
             yield [(a, j)] + sub
 
 
+@functools.cache
+def _matchings_list(k: int) -> tuple[tuple[tuple[int, ...], ...], ...]:
+    """Every matching of the items 0 .. k - 1 into pairs and singletons, in
+    ``_matchings_of``'s order: enumerated once per k (crossings meet 2 to 8 ports)."""
+    return tuple(tuple(m) for m in _matchings_of(list(range(k))))
+
+
 def _pair_ports(cost: np.ndarray, single: np.ndarray, max_cost: float,
                 runner_up: list | None = None) -> list[tuple[int, int]]:
     """Pairs of least total cost: cost (k, k) of pairing two ports, single (k,) of leaving
@@ -542,14 +587,17 @@ def _pair_ports(cost: np.ndarray, single: np.ndarray, max_cost: float,
     single = np.asarray(single, dtype=float)
     if k <= 8:
         found = []  # (total cost, pairs)
-        for m in _matchings_of(list(range(k))):
+        # Python floats (the same values as the float64 entries, added in the same order)
+        cl = np.asarray(cost, dtype=float).tolist()
+        sl = single.tolist()
+        for m in _matchings_list(k):
             c = 0.0
             ok = True
             for t in m:
                 if len(t) == 1:
-                    c += single[t[0]]
+                    c += sl[t[0]]
                 else:
-                    cij = cost[t[0], t[1]]
+                    cij = cl[t[0]][t[1]]
                     if cij > max_cost:
                         ok = False
                         break
@@ -583,7 +631,7 @@ def _points_at(q: np.ndarray, d: np.ndarray, markers: np.ndarray, reach: float,
     ahead of it (within ``max_angle`` of d)."""
     for m in markers:
         v = m - q
-        n = float(np.linalg.norm(v))
+        n = _norm(v)
         if n <= reach and (n < 1e-9 or float(v @ d) / n >= math.cos(max_angle)):
             return True
     return False
@@ -705,9 +753,9 @@ def _splice(polys: list, lengths: list[float], choice: int, cfg: RouteConfig, w:
         d_a = -_direction(Pc, kk, tip)  # travel direction into the piece at a
         d_b = _direction(Pc[::-1], kk, tip)  # travel direction out of the piece at b
         t_i = R[i] - R[i_in]
-        t_i = t_i / max(float(np.linalg.norm(t_i)), 1e-9)
+        t_i = t_i / max(_norm(t_i), 1e-9)
         t_o = R[min(K - 1, i + kk)] - R[i]
-        t_o = t_o / max(float(np.linalg.norm(t_o)), 1e-9)
+        t_o = t_o / max(_norm(t_o), 1e-9)
         H1 = hermite(R[i], t_i, Pc[0], d_a)
         H2 = hermite(Pc[-1], d_b, R[i], t_o)
         newP = np.vstack([R[:i + 1], H1, Pc, H2, R[i:]])
@@ -862,7 +910,7 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
         i1 = min(k_near, len(Q) - 1)
         i2 = min(k_far, len(Q) - 1)
         d = Q[i1] - Q[i2]
-        n_ = float(np.linalg.norm(d))
+        n_ = _norm(d)
         return d / n_ if n_ > 1e-9 else np.zeros(2)
 
     ymax = cfg.overlap_turn_rad
@@ -966,7 +1014,7 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
             # direction is the chord from its far tip to the crossing
             Q = Pb[i] if e == 0 else Pb[i][::-1]
             d = Q[0] - Q[-1]
-            n_ = float(np.linalg.norm(d))
+            n_ = _norm(d)
             if n_ > 1e-9:
                 return S[0], d / n_, float(f)
         return S[0], _direction(S, kk), float(f)
@@ -994,7 +1042,7 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
                 pa, da = pts[a]
                 pb, db = pts[b]
                 chord = pb - pa
-                if np.linalg.norm(chord) < 1e-6:
+                if _norm(chord) < 1e-6:
                     ta, tb = _angle(da, -db), 0.0
                 else:
                     ta, tb = _angle(da, chord), _angle(chord, -db)
@@ -1111,7 +1159,7 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
             d = np.sqrt(((Pc[:, None, :] - E[None, :, :]) ** 2).sum(-1)).min(axis=1)
             k = int(np.argmin(d))
             if d[k] <= cfg.max_gap_w * w:
-                if np.linalg.norm(Pc[0] - Pc[-1]) < 2.0 * f:
+                if _norm(Pc[0] - Pc[-1]) < 2.0 * f:
                     Pc, Lc = Pc[:-1], Lc[:-1]  # the closing pixel repeats the first
                 polys[ci] = [np.roll(Pc, -k, axis=0), np.roll(Lc, -k)]
                 info["rings_opened"] = info.get("rings_opened", 0) + 1
@@ -1144,7 +1192,7 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
                 if ca == cb:
                     continue
                 g = pb - pa
-                D = float(np.linalg.norm(g))
+                D = _norm(g)
                 if D < 1e-6:
                     ta = tb = 0.0
                 else:
@@ -1246,8 +1294,8 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
             if lengths[ci] < cfg.min_piece_w * w:
                 continue
             a, b = Pc[0], Pc[-1]
-            d = min(np.linalg.norm(a - markers[0]) + np.linalg.norm(b - markers[1]),
-                    np.linalg.norm(a - markers[1]) + np.linalg.norm(b - markers[0]))
+            d = min(_norm(a - markers[0]) + _norm(b - markers[1]),
+                    _norm(a - markers[1]) + _norm(b - markers[0]))
             if d <= 2 * reach and (best is None or (d, -lengths[ci]) < best[0]):
                 best = ((d, -lengths[ci]), ci)
         if best is not None:
@@ -1266,8 +1314,10 @@ def route(mask: np.ndarray, cfg: RouteConfig | None = None, min_loop_px: int = 5
     if mk_arr is not None and len(skel):
         # with markers, pieces the route does not touch are not counted as rod (clutter
         # the mask step kept); without markers (a mask of the cable) every piece is rod
-        n_lab, lab = cv2.connectedComponents(small.view(np.uint8) if small.flags.c_contiguous
-                                             else small.astype(np.uint8), connectivity=8)
+        from .mask import label_components
+
+        n_lab, lab = label_components(small.view(np.uint8) if small.flags.c_contiguous
+                                      else small.astype(np.uint8))
         if n_lab > 2:
             def labels_at(Q: np.ndarray) -> np.ndarray:
                 g = np.round((Q - off) / f).astype(int)
