@@ -12,9 +12,12 @@ overhead (input validation, OpenMP thread-pool setup) costs 5-100 ms per frame o
 loaded machine, which is more than the clustering itself. ``backend: sklearn`` uses
 ``sklearn.cluster.KMeans`` (``minibatch: true``: ``MiniBatchKMeans``) with the same init.
 
-``init: spread`` (default) starts from pixels spread evenly along the pixels' MST chain (the
-same start as the SOM, so one Lloyd run of few iterations converges); ``init: k-means++``
-is scikit-learn's default seeding.
+``init: route`` (default) starts the centres in order along the route through the mask's
+skeleton (crossings and gaps resolved, :mod:`.route`) and runs ``route_max_iter`` Lloyd
+iterations, each pixel's centre searched near its previous one; ``init: spread`` starts from
+pixels spread evenly along the pixels' MST chain (the same start as the SOM, so one Lloyd
+run of few iterations converges) and ``init: k-means++`` is scikit-learn's default seeding,
+both with ``max_iter`` iterations.
 """
 
 from __future__ import annotations
@@ -171,7 +174,7 @@ class KMeansExtractor(BaseExtractor):
                     guess = route_node_guess(rt.points, Xu, k, max(1, int(rt.width)))
                 C, n_it = lloyd(Xu, C0, c.route_max_iter, c.tol, c.search_window, guess)
             else:
-                C, n_it = self._sklearn(Xu, C0, k)  # centre i stays centre i
+                C, n_it = self._sklearn(Xu, C0, k, c.route_max_iter)  # centre i stays i
             C[fixed] = C0[fixed]
             info["kmeans_iter"] = n_it
             return C
@@ -189,13 +192,15 @@ class KMeansExtractor(BaseExtractor):
             Xu, mst_init(Xu, k) if c.init == "spread" else "k-means++", k)
         return C[ordering.order_points(C)]
 
-    def _sklearn(self, X: np.ndarray, init: Any, k: int) -> tuple[np.ndarray, int]:
+    def _sklearn(self, X: np.ndarray, init: Any, k: int, max_iter: int | None = None
+                 ) -> tuple[np.ndarray, int]:
         from sklearn.cluster import KMeans, MiniBatchKMeans
 
         c = self.cfg
+        max_iter = c.max_iter if max_iter is None else max_iter
         cls = MiniBatchKMeans if c.minibatch else KMeans
         kw = {"n_init": 1} if not c.minibatch else {"n_init": 1, "batch_size": 1024}
-        km = cls(n_clusters=k, init=init, max_iter=c.max_iter, tol=c.tol,
+        km = cls(n_clusters=k, init=init, max_iter=max_iter, tol=c.tol,
                  random_state=c.seed, **kw)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # ConvergenceWarning on duplicate points

@@ -170,9 +170,11 @@ def test_kmeans_route_start_runs_at_most_route_max_iter():
         c = ex.extract(img)
         assert 1 <= ex.last_info_["kmeans_iter"] <= cap
         assert ordering.polyline_distance(c, info["centerline_px"]).mean() < 1.5
-    ex = registry.create("centerline", "kmeans", route_max_iter=1, max_iter=50)
-    ex.extract(img)
-    assert ex.last_info_["kmeans_iter"] == 1
+    for backend in ("numpy", "sklearn"):  # scikit-learn's KMeans from the route too
+        ex = registry.create("centerline", "kmeans", route_max_iter=1, max_iter=50,
+                             backend=backend)
+        ex.extract(img)
+        assert ex.last_info_["kmeans_iter"] == 1
 
 
 def test_markers_found_on_the_subsampled_frame_match_the_full_frame():
