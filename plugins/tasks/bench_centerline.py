@@ -268,6 +268,26 @@ def _timed(fn, *args, **kw):
     return c, 1e3 * (time.perf_counter() - t0), 1e3 * (time.thread_time() - c0)
 
 
+#: the reference workload of :func:`_reference_ms`: fixed data
+_REF = np.linspace(0.0, 1.0, 64 * 64).reshape(64, 64)
+
+
+def _reference_ms() -> float:
+    """Milliseconds of a fixed workload of small NumPy calls and Python loops, the mix the
+    extractors run (about 1 ms on the development machine): timed beside each real mask,
+    its median (``real_ref_ms_<name>``) shows how fast the machine ran while that
+    extractor was timed. A shared machine's slow phase moves both figures; compare runs by
+    ``real_ms / real_ref_ms``, not by ``real_ms`` alone."""
+    t0 = time.perf_counter()
+    x = _REF
+    acc = 0.0
+    for _ in range(12):
+        x = np.sort(x * 1.0001 + 0.5, axis=1) % 1.0
+        acc += sum(float(v) for v in x[0])
+        acc += float(np.median(x[:, :8]))
+    return 1e3 * (time.perf_counter() - t0)
+
+
 def _stat(values: list[float], fn=np.mean) -> float:
     return float(fn(values)) if values else float("nan")
 
@@ -436,8 +456,10 @@ class BenchCenterlineTask(Plugin):
                 with contextlib.suppress(ObservationError):
                     ex.extract(data[w][1])
             inside, cover, loops, cross, ms, cpu, fails = [], [], [], [], [], [], 0
+            ref: list[float] = []
             g_cov, g_whole, g_bridged, g_ms, g_cpu, g_fails = [], [], [], [], [], 0
             for _name, m, sk, outside, cut, sk_cut in data:
+                ref.append(_reference_ms())
                 ex.reset()
                 try:
                     c, t_ms, c_ms = _timed(ex.extract, m)
@@ -474,6 +496,7 @@ class BenchCenterlineTask(Plugin):
                 "crossings": _stat(cross),
                 "ms": _stat(ms, np.median),
                 "cpu_ms": _stat(cpu, np.median),
+                "ref_ms": _stat(ref, np.median),
                 "failures": float(fails),
             }
             if cover:
@@ -617,7 +640,10 @@ class BenchCenterlineTask(Plugin):
             f"{tc.coverage_px:g} px of the one ordered path (n_points = {tc.real_n_points}), "
             f"mean (worst) over {real['n_images']} masks of {real['image_shape'][1]} x "
             f"{real['image_shape'][0]} px from `{real['dir']}`; ms: median per mask (wall, "
-            "then CPU).",
+            "then CPU). The machine's speed meanwhile, a fixed reference workload timed "
+            "beside each mask (median ms; a shared machine's slow phase raises it with the "
+            "extractors'): " + ", ".join(
+                f"{n} {per[n].get('ref_ms', float('nan')):.2f}" for n in names) + ".",
             "",
             "| data | mBEST (published, its longest path) | " + " | ".join(
                 f"rodexp {n}" for n in names) + " |",

@@ -69,12 +69,14 @@ def test_bench_runs_and_reports(tmp_path, real):
             assert 0.9 <= m[f"real_coverage_{name}"] <= 1.0
             assert 0.0 <= m[f"gaps_coverage_{name}"] <= 1.0
             assert m[f"gaps_gaps_bridged_{name}"] >= 1.0
+            assert m[f"real_ref_ms_{name}"] > 0  # the machine's speed beside the masks
     assert m["extract_ms"] == m["extract_ms_som"]
     md = ctx.texts["bench_centerline.md"]
     assert "1.68 s" in md and "| som | clean |" in md
     assert "## In the loop (paper_sim, 8 steps" in md
     if real:
         assert "| mbest_s1 (one cable, self-crossing loops) | 0.997 (worst 0.92), 22 ms" in md
+        assert "a fixed reference workload timed beside each mask" in md
     assert (tmp_path / "bench_centerline.json").exists()
 
 
