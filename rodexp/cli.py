@@ -72,9 +72,6 @@ def conf_dir() -> str:
     return str(Path(str(resources.files("rodexp.conf"))).resolve())
 
 
-_stored: set[tuple[str, str]] = set()
-
-
 def _register_plugin_configs() -> None:
     """Store every registered plugin's schema in Hydra's ConfigStore: the dataclass is the one
     source of its defaults.
@@ -97,17 +94,14 @@ def _register_plugin_configs() -> None:
 
     repo = ConfigStore.instance().repo
     root = Path(str(resources.files("rodexp.conf"))).resolve()
-    live = {(kind, name) for kind in GROUPS for name in registry.available(kind)}
-    for kind, name in _stored - live:  # unregistered since: not selectable any more
-        _stored.discard((kind, name))
-        for group in (repo.get("schema", {}).get(kind, {}), repo.get(kind, {})):
-            if isinstance(group.get(f"{name}.yaml"), LazyConfigNode):
-                del group[f"{name}.yaml"]
+    live = {kind: set(registry.available(kind)) for kind in GROUPS}
     for kind in GROUPS:
-        for name in registry.available(kind):
-            if (kind, name) in _stored:
-                continue
-            _stored.add((kind, name))
+        # what is stored is read from the store itself (no second record of it)
+        for group in (repo.get("schema", {}).get(kind, {}), repo.get(kind, {})):
+            for entry in [e for e in group.values() if isinstance(e, LazyConfigNode)]:
+                if entry.__dict__["_plugin"] not in live[kind]:  # unregistered since
+                    del group[entry.name]
+        for name in live[kind]:
             groups = [f"schema/{kind}"]
             if not (root / kind / f"{name}.yaml").exists():
                 groups.append(kind)
@@ -115,7 +109,8 @@ def _register_plugin_configs() -> None:
                 d = repo
                 for part in group.split("/"):
                     d = d.setdefault(part, {})
-                d[f"{name}.yaml"] = LazyConfigNode(kind, name, group)
+                if f"{name}.yaml" not in d:
+                    d[f"{name}.yaml"] = LazyConfigNode(kind, name, group)
 
 
 def top_level_keys() -> list[str]:
