@@ -71,7 +71,7 @@ def test_default_deform_converges_and_is_tracked(shared_outputs):
     assert {"config.yaml", ".hydra", "plots"} <= arts
     hydra_files = {a.path for a in client.list_artifacts(run.info.run_id, ".hydra")}
     assert ".hydra/config.yaml" in hydra_files and ".hydra/overrides.yaml" in hydra_files
-    assert run.data.tags["rodexp.features_source"] == "fitted"
+    assert run.data.tags["rodexp.features_source"] == "packaged"  # the fit rodexp ships
     # a local per-step mirror exists in the run folder
     run_dir = Path(run.data.tags["rodexp.run_dir"])
     assert (run_dir / "metrics.jsonl").read_text().count('"T3"') == int(m["steps"])

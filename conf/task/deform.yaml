@@ -30,6 +30,7 @@ defaults:
 #   model: a saved features model: path, or the run id of a train_features run
 #   dataset: fit on a generate dataset: path or run id; empty: random motions
 #   backend: record the fitting shapes on this backend (e.g. sim); empty: the run's
+#   packaged: no cache entry yet: take the fit rodexp ships for this key (the default dae)
 # diagnosis: why a target failed (rodexp/diagnosis.py); simulation truth only here
 #   window: the last steps looked at
 #   stall_u_rel: stalled: median |u_i| / max step below this, no limit active

@@ -44,6 +44,9 @@ class FitSettings:
     ``save``, a ``model/`` folder, or the MLflow run id (``runs:/<id>`` or bare) of a
     ``train_features`` run (its ``model/`` artifact is downloaded into the cache). Empty: fit,
     or reuse the cache;
+    packaged: when the cache has no entry, use the fit that ships with rodexp for this exact
+    cache key, if there is one (:data:`PACKAGED_DIR`: today the default ``features=dae`` on the
+    default sim). False: always fit here (``scripts/package_features`` uses this);
     dataset: fit on this dataset from ``generate`` (a ``.npz`` path, ``runs:/<id>`` or a bare
     run id; every shape in it is used) instead of ``samples`` random-motion shapes. Empty:
     random motions.
@@ -61,6 +64,7 @@ class FitSettings:
     model: str = ""
     dataset: str = ""
     backend: str = ""
+    packaged: bool = True
 
 
 def fit_backend_node(cfg: Any, fit: FitSettings) -> dict[str, Any]:
@@ -148,11 +152,13 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
       :mod:`rodexp.plugins.tasks.artifacts`); its own metadata says which plugin, so the
       run's ``features`` group is not used;
     * else from the cache ``<cache_dir>/features/<key>`` (:func:`_cache_key`);
+    * else, for a random-motion fit with ``fit.packaged``, the fit rodexp ships for this key
+      (:data:`PACKAGED_DIR`), copied into the cache;
     * else fitted on ``fit.dataset`` (all its shapes, checksum verified) or on ``fit.samples``
       fresh random-motion centerlines, and cached (written atomically).
 
     Returns ``(features, info)``; ``info["features_source"]`` is ``file``, ``run``,
-    ``cache`` or ``fitted``.
+    ``cache``, ``packaged`` or ``fitted``.
     """
     from rodexp import tracking
     from rodexp.plugins.tasks import artifacts
@@ -178,6 +184,9 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
     if meta_path.exists() and artifacts.verify_or_discard(cache):
         meta = json.loads(meta_path.read_text())
         return cls.load(cache / meta["model_file"]), {"features_source": "cache", "key": key}
+    if fit.packaged and not fit.dataset and _install_packaged(key, cache):
+        meta = json.loads(meta_path.read_text())
+        return cls.load(cache / meta["model_file"]), {"features_source": "packaged", "key": key}
     t0 = time.perf_counter()
     library = None
     if fit.dataset:
@@ -205,6 +214,95 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
 
 
 LIBRARY_FILE = "library.npz"
+
+#: Fits that ship with rodexp, one folder per cache key (:func:`_cache_key`), so that the first
+#: default job on a new machine does not spend half a minute fitting the default DAE. Each
+#: holds the ``model`` file and ``meta.json`` of a cache entry, ``fingerprint.npz`` and a
+#: ``SHA256SUMS`` manifest; ``scripts/package_features`` writes them. ``fingerprint.npz`` has
+#: every :data:`FINGERPRINT_EVERY`-th fitting shape (``C``) and the model's reconstruction RMS
+#: on them (``rms``): ``tests/test_packaged_features.py`` records the shapes again with today's
+#: code and compares, so a change to the rod, the random motion or the features' inference
+#: that would make the packaged fit differ from a fit made here fails a test instead of going
+#: unnoticed (the key holds the configs only, not the code). Only the model is copied into the
+#: cache: a planner that needs the fitting shapes records them again from the same seed
+#: (:func:`shape_library`).
+PACKAGED_DIR = Path(__file__).resolve().parent.parent / "features" / "packaged"
+FINGERPRINT_FILE = "fingerprint.npz"
+FINGERPRINT_EVERY = 100
+
+
+def packaged_entry(key: str) -> Path | None:
+    """The folder of the fit rodexp ships for cache key ``key``, or None."""
+    folder = PACKAGED_DIR / key
+    return folder if (folder / "meta.json").is_file() else None
+
+
+def reconstruction_rms(features: Any, C: np.ndarray) -> float:
+    """RMS of ``decode(encode(C)) - C`` over the shapes ``C (n, N, 2)``, in C's units."""
+    X = np.asarray(C, dtype=float).reshape(len(C), -1)
+    R = np.asarray(features.decode(features.encode(X)), dtype=float).reshape(X.shape)
+    return float(np.sqrt(np.mean((R - X) ** 2)))
+
+
+def package_fit(entry: Path, root: Path = PACKAGED_DIR) -> Path:
+    """Make the features cache entry ``entry`` (a random-motion fit, with its ``library.npz``)
+    a packaged fit: ``root/<key>`` with the model, ``meta.json``, ``fingerprint.npz`` and a
+    manifest (:data:`PACKAGED_DIR`), replacing the folder if it is there. Returns it."""
+    import shutil
+
+    from rodexp.plugins.features.serialization import load_features
+    from rodexp.plugins.tasks import artifacts
+
+    entry = Path(entry)
+    meta = json.loads((entry / "meta.json").read_text())
+    meta.pop("packaged", None)
+    if meta.get("dataset") is not None or not (entry / LIBRARY_FILE).is_file():
+        raise ValueError(f"{entry}: not a random-motion fit with its {LIBRARY_FILE} (a fit on "
+                         "a dataset, or an entry made before libraries were kept)")
+    with np.load(entry / LIBRARY_FILE) as z:
+        C = np.asarray(z["C"][::FINGERPRINT_EVERY], dtype=float)
+    rms = reconstruction_rms(load_features(entry / meta["model_file"]), C)
+    dest = Path(root) / meta["key"]
+    tmp = staging_dir(dest)
+    shutil.copyfile(entry / meta["model_file"], tmp / meta["model_file"])
+    (tmp / "meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
+    np.savez(tmp / FINGERPRINT_FILE, C=C, rms=np.array(rms))
+    artifacts.write_checked(tmp)
+    os.chmod(tmp, 0o755)  # mkdtemp's 0o700 is not what a shipped folder should have
+    if dest.exists():
+        shutil.rmtree(dest)
+    os.rename(tmp, dest)
+    return dest
+
+
+def _install_packaged(key: str, cache: Path) -> bool:
+    """Copy the packaged fit of ``key`` (:data:`PACKAGED_DIR`) into the cache entry ``cache``,
+    sealed and published as a fit made here would be. False when rodexp ships none for this
+    key, or when its files do not match their manifest (a warning; the caller then fits)."""
+    import shutil
+    import sys
+
+    from rodexp.plugins.tasks import artifacts
+
+    src = packaged_entry(key)
+    if src is None:
+        return False
+    try:
+        artifacts.verify(src, "packaged features")
+        meta = json.loads((src / "meta.json").read_text())
+        if meta.get("key") != key:
+            raise artifacts.IntegrityError(
+                f"packaged features {src}: meta.json says key {meta.get('key')!r}")
+    except (artifacts.IntegrityError, ValueError) as exc:
+        print(f"[rodexp] warning: {exc}; fitting the features here instead", file=sys.stderr,
+              flush=True)
+        return False
+    tmp = staging_dir(cache)
+    shutil.copyfile(src / meta["model_file"], tmp / meta["model_file"])
+    (tmp / "meta.json").write_text(json.dumps({**meta, "packaged": True}))
+    artifacts.write_checked(tmp)
+    publish(tmp, cache)
+    return True
 
 
 def _random_motion_library(ctx: Any, fit: FitSettings) -> dict[str, np.ndarray]:

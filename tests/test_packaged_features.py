@@ -1,0 +1,192 @@
+"""The fits that ship with rodexp (``plugins/features/packaged``, issue 17: a first default job
+that does not spend half a minute fitting the DAE): sealed and named by their cache key, taken
+by the first default job, refused when damaged, and still what today's code would fit."""
+
+import json
+import shutil
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from omegaconf import OmegaConf
+
+from rodexp import cli, registry
+from rodexp.data import plain_cfg
+from rodexp.plugins.features.serialization import load_features
+from rodexp.plugins.tasks import artifacts, common
+from rodexp.plugins.tasks.common import (
+    FINGERPRINT_EVERY,
+    FINGERPRINT_FILE,
+    PACKAGED_DIR,
+    FitSettings,
+    fitted_features,
+    package_fit,
+    packaged_entry,
+    reconstruction_rms,
+)
+
+REFRESH = "run `.venv/bin/python scripts/package_features` and commit what it writes"
+
+
+def _compose(overrides=()):
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=cli.conf_dir(), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=list(overrides))
+    GlobalHydra.instance().clear()
+    return cfg
+
+
+def _fit_of(cfg, **changes):
+    return FitSettings(**{**OmegaConf.to_container(cfg.task.fit, resolve=True), **changes})
+
+
+class _Ctx:
+    """What :func:`fitted_features` reads of a run's context, without an MLflow run."""
+
+    def __init__(self, cfg, root: Path):
+        self.cfg, self.output_root, self.cache_dir = cfg, root, root / "cache"
+
+    def create(self, group):
+        return registry.create_from_config(group, plain_cfg(self.cfg[group]))
+
+
+@pytest.fixture
+def isolated(monkeypatch, tmp_path):
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "sqlite:///" + str(tmp_path / "mlflow.db"))
+    return tmp_path
+
+
+def _entries(root: Path) -> list[Path]:
+    return [p for p in (root / "cache" / "features").iterdir() if not p.name.startswith(".")]
+
+
+def test_packaged_fits_are_sealed_named_by_their_key_and_reproduce_their_fingerprint():
+    folders = [p for p in PACKAGED_DIR.iterdir() if p.is_dir() and not p.name.startswith(".")]
+    assert folders, f"no packaged fit in {PACKAGED_DIR}"
+    for folder in folders:
+        artifacts.verify(folder, "packaged features")
+        meta = json.loads((folder / "meta.json").read_text())
+        assert meta["key"] == folder.name and meta["dataset"] is None
+        model = load_features(folder / meta["model_file"])
+        with np.load(folder / FINGERPRINT_FILE) as z:
+            C, rms = z["C"], float(z["rms"])
+        assert C.shape[0] == -(-meta["n"] // FINGERPRINT_EVERY)
+        # the inference code of today gives the reconstruction the fit was packaged with
+        assert reconstruction_rms(model, C) == pytest.approx(rms, rel=1e-6), REFRESH
+
+
+def test_the_default_config_has_a_packaged_fit():
+    cfg = _compose()
+    key = common._cache_key(cfg, _fit_of(cfg))
+    assert packaged_entry(key) is not None, (
+        f"the default config's features cache key is {key}, and rodexp ships no fit for it "
+        f"(a default of the features, the sim or task.fit changed): {REFRESH}")
+
+
+def test_the_default_fitting_shapes_are_still_the_packaged_ones():
+    """The cache key holds the configs, not the code: record the default fit's shapes again
+    with today's rod and random motion, and compare with the packaged fingerprint. Fails
+    when a change of the code would make a fit made here differ from the packaged one."""
+    cfg = _compose()
+    fit = _fit_of(cfg)
+    folder = packaged_entry(common._cache_key(cfg, fit))
+    assert folder is not None, REFRESH
+    C = common._random_motion_library(SimpleNamespace(cfg=cfg), fit)["C"][::FINGERPRINT_EVERY]
+    with np.load(folder / FINGERPRINT_FILE) as z:
+        C_packaged = z["C"]
+    assert C.shape == C_packaged.shape
+    err = float(np.max(np.abs(C - C_packaged)))
+    assert err <= 1e-7, f"the default fitting shapes moved by {err:.3g} m: {REFRESH}"
+
+
+def test_the_first_default_job_takes_the_packaged_fit_then_the_cache(isolated):
+    cfg = _compose()
+    fit = _fit_of(cfg)
+    ctx = _Ctx(cfg, isolated / "outputs")
+    f1, info1 = fitted_features(ctx, fit)
+    assert info1["features_source"] == "packaged"
+    (entry,) = _entries(ctx.output_root)
+    artifacts.verify(entry)  # sealed like a fit made here
+    src = packaged_entry(info1["key"])
+    meta = json.loads((src / "meta.json").read_text())
+    assert (entry / meta["model_file"]).read_bytes() == (src / meta["model_file"]).read_bytes()
+    assert not (entry / FINGERPRINT_FILE).exists()  # only the model goes into the cache
+    f2, info2 = fitted_features(_Ctx(cfg, ctx.output_root), fit)
+    assert info2["features_source"] == "cache" and info2["key"] == info1["key"]
+    with np.load(src / FINGERPRINT_FILE) as z:
+        C = z["C"].reshape(len(z["C"]), -1)
+    np.testing.assert_array_equal(f2.encode(C), f1.encode(C))
+
+
+CHEAP = ["features=pca", "task.fit.samples=150"]
+
+
+def test_package_fit_round_trip_and_packaged_false(isolated, monkeypatch):
+    """What scripts/package_features does, on a cheap fit: the packaged folder is taken by a
+    new output folder's first job, and ``task.fit.packaged=false`` fits instead."""
+    cfg = _compose(CHEAP)
+    fit = _fit_of(cfg, packaged=False)
+    first = _Ctx(cfg, isolated / "a")
+    f0, info0 = fitted_features(first, fit)
+    assert info0["features_source"] == "fitted"
+    root = isolated / "packaged"
+    folder = package_fit(_entries(first.output_root)[0], root)
+    assert folder == root / info0["key"]
+    artifacts.verify(folder)
+    monkeypatch.setattr(common, "PACKAGED_DIR", root)
+
+    f1, info1 = fitted_features(_Ctx(cfg, isolated / "b"), _fit_of(cfg))
+    assert info1["features_source"] == "packaged" and info1["key"] == info0["key"]
+    with np.load(folder / FINGERPRINT_FILE) as z:
+        C = z["C"]
+        assert float(z["rms"]) == pytest.approx(reconstruction_rms(f0, C), rel=1e-12)
+    np.testing.assert_array_equal(f1.encode(C.reshape(len(C), -1)),
+                                  f0.encode(C.reshape(len(C), -1)))
+    _, info2 = fitted_features(_Ctx(cfg, isolated / "c"), fit)  # packaged=false: fits here
+    assert info2["features_source"] == "fitted"
+
+
+def test_package_fit_refuses_an_entry_without_its_fitting_shapes(isolated):
+    cfg = _compose(CHEAP)
+    ctx = _Ctx(cfg, isolated / "a")
+    fitted_features(ctx, _fit_of(cfg, packaged=False))
+    (entry,) = _entries(ctx.output_root)
+    (entry / common.LIBRARY_FILE).unlink()
+    with pytest.raises(ValueError, match="library.npz"):
+        package_fit(entry, isolated / "packaged")
+
+
+def test_a_damaged_packaged_fit_is_not_used(isolated, monkeypatch, capsys):
+    cfg = _compose()
+    key = common._cache_key(cfg, _fit_of(cfg))
+    root = isolated / "packaged"
+    shutil.copytree(packaged_entry(key), root / key)
+    model = root / key / "model.npz"
+    data = bytearray(model.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    model.write_bytes(bytes(data))
+    monkeypatch.setattr(common, "PACKAGED_DIR", root)
+    cache = isolated / "outputs" / "cache" / "features" / key
+    assert not common._install_packaged(key, cache)
+    err = capsys.readouterr().err
+    assert "warning" in err and "model.npz changed" in err and "fitting" in err
+    assert not cache.exists()
+
+
+@pytest.mark.slow
+def test_a_default_fit_made_here_matches_the_packaged_one(isolated):
+    """The whole default fit with today's code (``task.fit.packaged=false``): it reconstructs
+    the fingerprint shapes as well as the packaged fit does (within 10 %; a fit on another
+    machine's BLAS may differ in the last digits, and the training then drifts a little)."""
+    cfg = _compose()
+    f, info = fitted_features(_Ctx(cfg, isolated / "outputs"), _fit_of(cfg, packaged=False))
+    assert info["features_source"] == "fitted"
+    folder = packaged_entry(info["key"])
+    assert folder is not None, REFRESH
+    with np.load(folder / FINGERPRINT_FILE) as z:
+        C, rms = z["C"], float(z["rms"])
+    assert reconstruction_rms(f, C) == pytest.approx(rms, rel=0.10), REFRESH
