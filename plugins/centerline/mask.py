@@ -228,7 +228,9 @@ def select_components(mask: np.ndarray, cfg: MaskConfig, markers: np.ndarray | N
     info: dict[str, Any] = {"n_components": int(n - 1)}
     if n <= 2:
         return labels > 0, info
-    areas = np.bincount(labels.ravel(), minlength=n).astype(float)
+    # pixel counts of the labels from the mask's pixels only (a few percent of the frame;
+    # np.bincount over the whole frame first converts every label to intp, 10x the cost)
+    areas = np.bincount(labels[m8 != 0], minlength=n).astype(float)
     areas[0] = 0
     if cfg.components == "all":
         keep = np.flatnonzero(areas >= cfg.min_component_px)
@@ -273,10 +275,23 @@ def select_components(mask: np.ndarray, cfg: MaskConfig, markers: np.ndarray | N
                 extra = extra[(h >= cfg.min_width_frac * ref)
                               & (h * cfg.min_width_frac <= ref)]
             keep = np.union1d(keep, extra)
+    info["n_components_kept"] = int(len(keep))
+    return _keep_labels(labels, n, keep), info
+
+
+def _keep_labels(labels: np.ndarray, n: int, keep: np.ndarray) -> np.ndarray:
+    """The bool mask of the pixels whose label (``labels (H, W)``, ``n`` labels) is in
+    ``keep``: ``lut[labels]``. With at most 256 labels through ``cv2.LUT`` on 8-bit labels,
+    the same mask at a tenth of the cost of NumPy's gather."""
+    import cv2
+
+    if n <= 256:
+        lut = np.zeros(256, np.uint8)
+        lut[keep] = 1
+        return cv2.LUT(labels.astype(np.uint8), lut).view(bool)
     lut = np.zeros(n, bool)
     lut[keep] = True
-    info["n_components_kept"] = int(len(keep))
-    return lut[labels], info
+    return lut[labels]
 
 
 def label_components(m8: np.ndarray) -> tuple[int, np.ndarray]:

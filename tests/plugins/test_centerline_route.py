@@ -401,9 +401,33 @@ def test_component_shortcuts_match_labelling():
             assert keep.dtype == bool and keep.shape == m.shape
             if n_ref <= 2:
                 assert np.array_equal(keep, lab_ref > 0)
+            else:  # components=auto without markers: the largest and those >= 1 % of it
+                areas = np.bincount(lab_ref.ravel(), minlength=n_ref).astype(float)
+                areas[0] = 0
+                ids = np.flatnonzero(areas >= max(0.01 * areas.max(), cfg.min_component_px))
+                ids = np.union1d(ids, [int(np.argmax(areas))])
+                assert np.array_equal(keep, np.isin(lab_ref, ids))
+                assert info["n_components_kept"] == len(ids)
         n_single += n_ref <= 2
         n_multi += n_ref > 2
     assert n_single > 100 and n_multi > 100  # both paths were exercised
+
+
+def test_keep_labels_is_the_lookup_of_the_kept_labels():
+    """mask._keep_labels (cv2.LUT on 8-bit labels up to 256 labels, else NumPy) equals
+    ``lut[labels]`` for 16- and 32-bit labels, on both sides of 256 labels."""
+    from rodexp.plugins.centerline.mask import _keep_labels
+
+    rng = np.random.default_rng(3)
+    for n in (2, 3, 17, 255, 256, 257, 1000):
+        for dtype in (np.uint16, np.int32):
+            labels = rng.integers(0, n, (37, 53)).astype(dtype)
+            keep = np.unique(rng.integers(0, n, max(1, n // 3)))
+            lut = np.zeros(n, bool)
+            lut[keep] = True
+            out = _keep_labels(labels, n, keep)
+            assert out.dtype == bool and out.shape == labels.shape
+            assert np.array_equal(out, lut[labels])
 
 
 def test_trace_walks_every_pixel_once():
