@@ -13,6 +13,7 @@ from omegaconf import OmegaConf
 
 from rodexp import cli, registry
 from rodexp.data import plain_cfg
+from rodexp.plugins.features.dae import DAEFeatures
 from rodexp.plugins.features.serialization import load_features
 from rodexp.plugins.tasks import artifacts, common
 from rodexp.plugins.tasks.common import (
@@ -100,7 +101,7 @@ def test_the_default_fitting_shapes_are_still_the_packaged_ones():
         C_packaged = z["C"]
     assert C.shape == C_packaged.shape
     err = float(np.max(np.abs(C - C_packaged)))
-    assert err <= 1e-7, f"the default fitting shapes moved by {err:.3g} m: {REFRESH}"
+    assert err <= common.FINGERPRINT_TOL, f"the fitting shapes moved by {err:.3g}: {REFRESH}"
 
 
 def test_the_first_default_job_takes_the_packaged_fit_then_the_cache(isolated):
@@ -114,7 +115,11 @@ def test_the_first_default_job_takes_the_packaged_fit_then_the_cache(isolated):
     src = packaged_entry(info1["key"])
     meta = json.loads((src / "meta.json").read_text())
     assert (entry / meta["model_file"]).read_bytes() == (src / meta["model_file"]).read_bytes()
-    assert not (entry / FINGERPRINT_FILE).exists()  # only the model goes into the cache
+    assert not (entry / FINGERPRINT_FILE).exists()
+    # the planner's library, recorded here, is in the entry before it is published
+    with np.load(entry / common.LIBRARY_FILE) as z, np.load(src / FINGERPRINT_FILE) as fp:
+        assert len(z["C"]) == meta["n"]
+        assert np.max(np.abs(z["C"][::FINGERPRINT_EVERY] - fp["C"])) <= common.FINGERPRINT_TOL
     f2, info2 = fitted_features(_Ctx(cfg, ctx.output_root), fit)
     assert info2["features_source"] == "cache" and info2["key"] == info1["key"]
     with np.load(src / FINGERPRINT_FILE) as z:
@@ -148,6 +153,10 @@ def test_package_fit_round_trip_and_packaged_false(isolated, monkeypatch):
                                   f0.encode(C.reshape(len(C), -1)))
     _, info2 = fitted_features(_Ctx(cfg, isolated / "c"), fit)  # packaged=false: fits here
     assert info2["features_source"] == "fitted"
+    with pytest.raises(ValueError, match="installed from a packaged fit"):
+        package_fit(_entries(isolated / "b")[0], isolated / "again")
+    meta = json.loads((folder / "meta.json").read_text())
+    assert meta["platform"] == common.fit_platform() and "cpu=" in meta["platform"]
 
 
 def test_package_fit_refuses_an_entry_without_its_fitting_shapes(isolated):
@@ -160,28 +169,71 @@ def test_package_fit_refuses_an_entry_without_its_fitting_shapes(isolated):
         package_fit(entry, isolated / "packaged")
 
 
-def test_a_damaged_packaged_fit_is_not_used(isolated, monkeypatch, capsys):
+def _packaged_copy(tmp_path, monkeypatch):
+    """A copy of the default packaged fit in a folder of its own, used as PACKAGED_DIR."""
     cfg = _compose()
-    key = common._cache_key(cfg, _fit_of(cfg))
-    root = isolated / "packaged"
+    fit = _fit_of(cfg)
+    key = common._cache_key(cfg, fit)
+    root = tmp_path / "packaged"
     shutil.copytree(packaged_entry(key), root / key)
-    model = root / key / "model.npz"
+    monkeypatch.setattr(common, "PACKAGED_DIR", root)
+    return cfg, fit, key, root / key
+
+
+def test_a_damaged_packaged_fit_is_not_used(isolated, monkeypatch, capsys):
+    cfg, fit, key, folder = _packaged_copy(isolated, monkeypatch)
+    model = folder / "model.npz"
     data = bytearray(model.read_bytes())
     data[len(data) // 2] ^= 0xFF
     model.write_bytes(bytes(data))
-    monkeypatch.setattr(common, "PACKAGED_DIR", root)
     cache = isolated / "outputs" / "cache" / "features" / key
-    assert not common._install_packaged(key, cache)
+    features, _ = common._install_packaged(SimpleNamespace(cfg=cfg), fit, key, cache, DAEFeatures)
+    assert features is None
     err = capsys.readouterr().err
     assert "warning" in err and "model.npz changed" in err and "fitting" in err
     assert not cache.exists()
 
 
+def test_a_packaged_fit_of_other_shapes_is_not_used(isolated, monkeypatch, capsys):
+    """A packaged fit whose fingerprint no longer matches the shapes today's code records
+    (here: moved by 1 mm, the manifest sealed again) is refused, and the recorded shapes are
+    handed back for the fit."""
+    cfg, fit, key, folder = _packaged_copy(isolated, monkeypatch)
+    with np.load(folder / FINGERPRINT_FILE) as z:
+        C, rms = z["C"], z["rms"]
+    np.savez(folder / FINGERPRINT_FILE, C=C + 1e-3, rms=rms)
+    artifacts.write_checked(folder)
+    cache = isolated / "outputs" / "cache" / "features" / key
+    features, library = common._install_packaged(SimpleNamespace(cfg=cfg), fit, key, cache,
+                                                 DAEFeatures)
+    assert features is None and len(library["C"]) == fit.samples
+    err = capsys.readouterr().err
+    assert "differ by 0.001" in err and "scripts/package_features" in err
+    assert not cache.exists()
+
+
+def test_a_stray_cache_folder_is_discarded_not_a_crash(isolated, capsys):
+    """A folder at the entry's place without meta.json (left by something else) is moved
+    away with a warning and the features are fitted (it used to stop the job)."""
+    cfg = _compose(CHEAP)
+    fit = _fit_of(cfg, packaged=False)
+    key = common._cache_key(cfg, fit)
+    stray = isolated / "outputs" / "cache" / "features" / key
+    stray.mkdir(parents=True)
+    (stray / "notes.txt").write_text("x")
+    _, info = fitted_features(_Ctx(cfg, isolated / "outputs"), fit)
+    assert info["features_source"] == "fitted"
+    assert "no SHA256SUMS" in capsys.readouterr().err
+    artifacts.verify(stray)  # the entry there now is the fit
+
+
 @pytest.mark.slow
 def test_a_default_fit_made_here_matches_the_packaged_one(isolated):
-    """The whole default fit with today's code (``task.fit.packaged=false``): it reconstructs
-    the fingerprint shapes as well as the packaged fit does (within 10 %; a fit on another
-    machine's BLAS may differ in the last digits, and the training then drifts a little)."""
+    """The whole default fit with today's code (``task.fit.packaged=false``). On the platform
+    it was packaged on (meta.json's ``platform``) it is the packaged fit to 1e-9; elsewhere
+    another BLAS kernel or CPU changes the last digits, the 4000 training steps drift (other
+    seeds give 0.87-0.94 of its reconstruction RMS), so it must only be about as good:
+    at most 1.3x the packaged RMS on the fingerprint shapes."""
     cfg = _compose()
     f, info = fitted_features(_Ctx(cfg, isolated / "outputs"), _fit_of(cfg, packaged=False))
     assert info["features_source"] == "fitted"
@@ -189,4 +241,9 @@ def test_a_default_fit_made_here_matches_the_packaged_one(isolated):
     assert folder is not None, REFRESH
     with np.load(folder / FINGERPRINT_FILE) as z:
         C, rms = z["C"], float(z["rms"])
-    assert reconstruction_rms(f, C) == pytest.approx(rms, rel=0.10), REFRESH
+    here = reconstruction_rms(f, C)
+    meta = json.loads((folder / "meta.json").read_text())
+    if meta.get("platform") == common.fit_platform():
+        assert here == pytest.approx(rms, rel=1e-9), REFRESH
+    else:
+        assert here <= 1.3 * rms, REFRESH

@@ -34,6 +34,9 @@ def test_wheel_contains_configs_and_runs_from_any_directory(tmp_path):
     names = zipfile.ZipFile(wheel).namelist()
     assert "rodexp/conf/config.yaml" in names
     assert "rodexp/conf/task/deform.yaml" in names
+    packaged = [n for n in names if n.startswith("rodexp/plugins/features/packaged/")]
+    for f in ("model.npz", "meta.json", "fingerprint.npz", "SHA256SUMS"):  # the default fit
+        assert any(n.endswith("/" + f) for n in packaged), (f, packaged)
     assert any(n.startswith("rodexp/plugins/backends/sim/") for n in names)
     assert not any(n.startswith(("plugins/", "conf/")) for n in names), "top-level package"
     site = tmp_path / "site"

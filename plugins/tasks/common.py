@@ -153,7 +153,7 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
       run's ``features`` group is not used;
     * else from the cache ``<cache_dir>/features/<key>`` (:func:`_cache_key`);
     * else, for a random-motion fit with ``fit.packaged``, the fit rodexp ships for this key
-      (:data:`PACKAGED_DIR`), copied into the cache;
+      (:data:`PACKAGED_DIR`), copied into the cache when the shapes recorded here match it;
     * else fitted on ``fit.dataset`` (all its shapes, checksum verified) or on ``fit.samples``
       fresh random-motion centerlines, and cached (written atomically).
 
@@ -181,19 +181,23 @@ def fitted_features(ctx: Any, fit: FitSettings) -> tuple[Any, dict]:
     cache = Path(ctx.cache_dir) / "features" / key
     meta_path = cache / "meta.json"
     # [issue 19, integrity] a cache entry whose SHA256SUMS does not match is discarded, refitted
-    if meta_path.exists() and artifacts.verify_or_discard(cache):
+    # (a folder without meta.json, left by something else, is discarded too: no manifest)
+    if cache.exists() and artifacts.verify_or_discard(cache):
         meta = json.loads(meta_path.read_text())
         return cls.load(cache / meta["model_file"]), {"features_source": "cache", "key": key}
-    if fit.packaged and not fit.dataset and _install_packaged(key, cache):
-        meta = json.loads(meta_path.read_text())
-        return cls.load(cache / meta["model_file"]), {"features_source": "packaged", "key": key}
     t0 = time.perf_counter()
     library = None
+    if fit.packaged and not fit.dataset:
+        packaged, library = _install_packaged(ctx, fit, key, cache, cls)
+        if packaged is not None:
+            return packaged, {"features_source": "packaged", "key": key,
+                              "gen_s": time.perf_counter() - t0}
     if fit.dataset:
         C, _, _, dinfo = artifacts.load_dataset_ref(fit.dataset, ctx.cache_dir, uri)
         data_meta: dict[str, Any] = {"dataset": dinfo.as_dict()}
     else:
-        library = _random_motion_library(ctx, fit)
+        if library is None:  # (a refused packaged fit recorded them already)
+            library = _random_motion_library(ctx, fit)
         C = library["C"]
         data_meta = {"dataset": None}
     gen_s = time.perf_counter() - t0
@@ -220,15 +224,46 @@ LIBRARY_FILE = "library.npz"
 #: holds the ``model`` file and ``meta.json`` of a cache entry, ``fingerprint.npz`` and a
 #: ``SHA256SUMS`` manifest; ``scripts/package_features`` writes them. ``fingerprint.npz`` has
 #: every :data:`FINGERPRINT_EVERY`-th fitting shape (``C``) and the model's reconstruction RMS
-#: on them (``rms``): ``tests/test_packaged_features.py`` records the shapes again with today's
-#: code and compares, so a change to the rod, the random motion or the features' inference
-#: that would make the packaged fit differ from a fit made here fails a test instead of going
-#: unnoticed (the key holds the configs only, not the code). Only the model is copied into the
-#: cache: a planner that needs the fitting shapes records them again from the same seed
-#: (:func:`shape_library`).
+#: on them (``rms``). The key holds the configs, not the code, so a packaged fit is used only
+#: when the fitting shapes that today's code records (the planner's library, recorded anyway)
+#: match its fingerprint to :data:`FINGERPRINT_TOL`: a change to the rod or the random motion
+#: makes the job fit here instead, with a warning (and ``tests/test_packaged_features.py``
+#: fails, asking for a new packaged fit). ``meta.json`` also says on what platform it was fitted
+#: (:func:`fit_platform`).
 PACKAGED_DIR = Path(__file__).resolve().parent.parent / "features" / "packaged"
 FINGERPRINT_FILE = "fingerprint.npz"
 FINGERPRINT_EVERY = 100
+#: largest difference (in the shapes' units: m on the sim's direct path) between the fitting
+#: shapes recorded here and a packaged fit's fingerprint: far above the last digits another
+#: BLAS kernel changes (the rod is solved to 1e-9), far below any change of the physics
+FINGERPRINT_TOL = 1e-7
+
+
+def fit_platform() -> str:
+    """What the last digits of a fit depend on, as one line: Python and the key package
+    versions (torch included), NumPy's BLAS library and kernel, the machine and its CPU."""
+    import contextlib
+    import platform
+
+    from rodexp import environment
+
+    packages = environment.installed()
+    parts = [f"python={platform.python_version()}"]
+    parts += [f"{n}={packages[n]}" for n in ("numpy", "scipy", "torch") if n in packages]
+    with contextlib.suppress(ImportError):
+        from threadpoolctl import threadpool_info
+
+        for lib in threadpool_info():
+            if lib.get("user_api") == "blas" and "numpy" in str(lib.get("filepath", "")):
+                parts.append(f"blas={lib.get('internal_api')}-{lib.get('version')}-"
+                             f"{lib.get('architecture')}")
+    cpu = ""
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = " ".join(line.split(":", 1)[1].split())
+                break
+    return " ".join([*parts, f"machine={platform.machine()}", f"cpu={cpu}"])
 
 
 def packaged_entry(key: str) -> Path | None:
@@ -255,7 +290,9 @@ def package_fit(entry: Path, root: Path = PACKAGED_DIR) -> Path:
 
     entry = Path(entry)
     meta = json.loads((entry / "meta.json").read_text())
-    meta.pop("packaged", None)
+    if meta.get("packaged"):
+        raise ValueError(f"{entry}: this entry was installed from a packaged fit; package a "
+                         "fit made here (task.fit.packaged=false)")
     if meta.get("dataset") is not None or not (entry / LIBRARY_FILE).is_file():
         raise ValueError(f"{entry}: not a random-motion fit with its {LIBRARY_FILE} (a fit on "
                          "a dataset, or an entry made before libraries were kept)")
@@ -265,6 +302,7 @@ def package_fit(entry: Path, root: Path = PACKAGED_DIR) -> Path:
     dest = Path(root) / meta["key"]
     tmp = staging_dir(dest)
     shutil.copyfile(entry / meta["model_file"], tmp / meta["model_file"])
+    meta["platform"] = fit_platform()
     (tmp / "meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
     np.savez(tmp / FINGERPRINT_FILE, C=C, rms=np.array(rms))
     artifacts.write_checked(tmp)
@@ -275,10 +313,14 @@ def package_fit(entry: Path, root: Path = PACKAGED_DIR) -> Path:
     return dest
 
 
-def _install_packaged(key: str, cache: Path) -> bool:
-    """Copy the packaged fit of ``key`` (:data:`PACKAGED_DIR`) into the cache entry ``cache``,
-    sealed and published as a fit made here would be. False when rodexp ships none for this
-    key, or when its files do not match their manifest (a warning; the caller then fits)."""
+def _install_packaged(ctx: Any, fit: FitSettings, key: str, cache: Path, cls: type
+                      ) -> tuple[Any, dict[str, np.ndarray] | None]:
+    """The packaged fit of ``key`` (:data:`PACKAGED_DIR`), loaded, and written into the cache
+    entry ``cache`` with the fitting shapes recorded here (the planner's library; sealed and
+    published as a fit made here would be, so nothing changes a published entry later).
+    Returns ``(features, library)``; features is None when rodexp ships no fit for this key,
+    when its files do not match their manifest, or when the shapes recorded here do not match
+    its fingerprint (a warning each; the caller then fits, on ``library`` when recorded)."""
     import shutil
     import sys
 
@@ -286,23 +328,38 @@ def _install_packaged(key: str, cache: Path) -> bool:
 
     src = packaged_entry(key)
     if src is None:
-        return False
+        return None, None
+
+    def refuse(why: str) -> None:
+        print(f"[rodexp] warning: packaged features {src}: {why}; fitting the features here "
+              "instead", file=sys.stderr, flush=True)
+
     try:
         artifacts.verify(src, "packaged features")
         meta = json.loads((src / "meta.json").read_text())
         if meta.get("key") != key:
-            raise artifacts.IntegrityError(
-                f"packaged features {src}: meta.json says key {meta.get('key')!r}")
-    except (artifacts.IntegrityError, ValueError) as exc:
-        print(f"[rodexp] warning: {exc}; fitting the features here instead", file=sys.stderr,
-              flush=True)
-        return False
+            raise ValueError(f"meta.json says key {meta.get('key')!r}, not {key!r}")
+        with np.load(src / FINGERPRINT_FILE) as z:
+            C_fp = np.asarray(z["C"], dtype=float)
+        features = cls.load(src / meta["model_file"])
+    except (artifacts.IntegrityError, ValueError, OSError, KeyError) as exc:
+        refuse(str(exc))
+        return None, None
+    library = _random_motion_library(ctx, fit)
+    C = np.asarray(library["C"], dtype=float)[::FINGERPRINT_EVERY]
+    moved = float(np.max(np.abs(C - C_fp))) if C.shape == C_fp.shape else np.inf
+    if not moved <= FINGERPRINT_TOL:
+        refuse(f"its fitting shapes and those recorded here differ by {moved:.3g} (at most "
+               f"{FINGERPRINT_TOL:g} allowed): the rod or the random motion changed since it "
+               "was packaged (scripts/package_features packages it again)")
+        return None, library
     tmp = staging_dir(cache)
     shutil.copyfile(src / meta["model_file"], tmp / meta["model_file"])
+    np.savez(tmp / LIBRARY_FILE, **library)
     (tmp / "meta.json").write_text(json.dumps({**meta, "packaged": True}))
     artifacts.write_checked(tmp)
-    publish(tmp, cache)
-    return True
+    publish(tmp, cache)  # a parallel job that got there first: theirs is the same
+    return features, library
 
 
 def _random_motion_library(ctx: Any, fit: FitSettings) -> dict[str, np.ndarray]:
