@@ -69,7 +69,7 @@ from rodexp.interfaces import ObservationError, Plugin
 from rodexp.plugins.tasks.paper import TABLE4_S
 
 __all__ = ["BenchCenterlineTask", "DIFFICULTIES", "MBEST_REFERENCE", "PAPER_TABLE4_S",
-           "cut_mask", "render_crossed", "sample_shapes"]
+           "cut_mask", "gap_mask", "render_crossed", "sample_shapes"]
 
 PAPER_TABLE4_S = TABLE4_S  # the paper's Table 4: s per frame, N = 50
 
@@ -225,6 +225,13 @@ def cut_mask(mask: np.ndarray, n_cables: int, rng: np.random.Generator,
         pts = np.round(curve * 16).astype(np.int32).reshape(-1, 1, 2)
         cv2.polylines(out, [pts], False, 0, thick, cv2.LINE_8, 4)
     return out > 0
+
+
+def gap_mask(mask: np.ndarray, n_cables: int, seed: int, k: int) -> np.ndarray:
+    """The gap section's mask ``k``: the real ``mask`` cut by ``n_cables`` cables
+    (:func:`cut_mask`, as wide as the cable), with the bench's seeds (``task.seed`` =
+    ``seed``); ``scripts/compare_centerline --sets gaps`` uses the same masks."""
+    return cut_mask(mask, n_cables, np.random.default_rng([seed, 7, k]))
 
 
 def real_dir(cfg_dir: str) -> Path | None:
@@ -446,8 +453,7 @@ class BenchCenterlineTask(Plugin):
             outside = cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, 3)
             cut = sk_cut = None
             if tc.gap_cables > 0:
-                cut = cut_mask(m, tc.gap_cables, np.random.default_rng([seed, 7, k]),
-                               width=float(m.sum()) / max(len(sk), 1))
+                cut = gap_mask(m, tc.gap_cables, seed, k)
                 sk_cut = np.column_stack(np.nonzero(skeletonize(cut))[::-1]).astype(float)
             data.append((f.name, m, sk, outside, cut, sk_cut))
         per, gaps, worst = {}, {}, {}

@@ -240,30 +240,27 @@ FINGERPRINT_TOL = 1e-7
 
 
 def fit_platform() -> str:
-    """What the last digits of a fit depend on, as one line: Python and the key package
-    versions (torch included), NumPy's BLAS library and kernel, the machine and its CPU."""
+    """What the last digits of a fit depend on, as one line: the run's ``rodexp.versions``
+    line (:func:`rodexp.environment.versions_tag`: Python, the key package versions, torch
+    included) with NumPy's own BLAS only (which others are loaded depends on what the process
+    imported), the machine and its CPU."""
     import contextlib
     import platform
 
     from rodexp import environment
 
-    packages = environment.installed()
-    parts = [f"python={platform.python_version()}"]
-    parts += [f"{n}={packages[n]}" for n in ("numpy", "scipy", "torch") if n in packages]
+    blas = []
     with contextlib.suppress(ImportError):
         from threadpoolctl import threadpool_info
 
-        for lib in threadpool_info():
-            if lib.get("user_api") == "blas" and "numpy" in str(lib.get("filepath", "")):
-                parts.append(f"blas={lib.get('internal_api')}-{lib.get('version')}-"
-                             f"{lib.get('architecture')}")
+        blas = [lib for lib in threadpool_info() if "numpy" in str(lib.get("filepath", ""))]
     cpu = ""
     with contextlib.suppress(OSError):
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
                 cpu = " ".join(line.split(":", 1)[1].split())
                 break
-    return " ".join([*parts, f"machine={platform.machine()}", f"cpu={cpu}"])
+    return f"{environment.versions_tag(blas=blas)} machine={platform.machine()} cpu={cpu}"
 
 
 def packaged_entry(key: str) -> Path | None:
