@@ -1,6 +1,6 @@
 """``python -m rodexp`` does what the ``rodexp`` command does."""
 
-from rodexp.cli import main
+from rodexp.launch import main
 
 if __name__ == "__main__":
     main()

@@ -170,6 +170,10 @@ def validate(cfg: Any) -> dict[str, Any]:
     return out
 
 
+#: the MLflow helper process that ``main`` started for the one job it runs (taken by run())
+_HELPER: list = []
+
+
 def run(cfg: Any) -> dict[str, float]:
     """Run one job: validate, open its MLflow run, run the task, close the run."""
     from hydra.core.hydra_config import HydraConfig
@@ -180,13 +184,16 @@ def run(cfg: Any) -> dict[str, float]:
     hc = HydraConfig.get() if HydraConfig.initialized() else None
     multirun = hc is not None and hc.mode == RunMode.MULTIRUN
     run_dir = Path(hc.runtime.output_dir) if hc is not None else tracking.output_root(cfg) / "run"
+    helper = _HELPER.pop() if _HELPER and not multirun else None
     try:
         validate(cfg)
         from rodexp.seeding import apply_run_seed
 
         apply_run_seed(cfg)  # seed=k shifts every seed of the run (rodexp/seeding.py)
-        tracker = tracking.start_run(cfg, run_dir, hc)
+        tracker = tracking.start_run(cfg, run_dir, hc, sink=helper)
     except USER_ERRORS as exc:
+        if helper is not None:
+            helper.close()
         prefix = "tracking error" if isinstance(exc, tracking.TrackingStoreError) \
             else "config error"
         if not multirun or _full_error():
@@ -199,11 +206,8 @@ def run(cfg: Any) -> dict[str, float]:
         print(f"[rodexp] job #{hc.job.num} not run; the other jobs go on", file=sys.stderr,
               flush=True)
         return {"status": "FAILED", "error": f"{type(exc).__name__}: {exc}"}
-    print(
-        f"[rodexp] task {cfg.task.name}: run folder {run_dir}\n"
-        f"[rodexp] MLflow run {tracker.run_id} (experiment {cfg.task.name!r}) at {tracker.uri}",
-        flush=True,
-    )
+    print(f"[rodexp] task {cfg.task.name}: run folder {run_dir}", flush=True)
+    tracker.announce()  # the MLflow run's line: now, or once the helper created the run
     previous = signal.getsignal(signal.SIGTERM)
 
     def _on_sigterm(signum, frame):  # noqa: ARG001
@@ -236,7 +240,8 @@ def run(cfg: Any) -> dict[str, float]:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
         tracker.terminate(status)
-        print(f"[rodexp] run {tracker.run_id} {status}", flush=True)
+        if tracker.run_id is not None:
+            print(f"[rodexp] run {tracker.run_id} {status}", flush=True)
     if failure is not None:
         if not multirun:
             if isinstance(failure, USER_ERRORS) and not _full_error():
@@ -252,6 +257,12 @@ def run(cfg: Any) -> dict[str, float]:
         print(f"[rodexp] job #{hc.job.num} FAILED ({type(failure).__name__}: {failure}); "
               "the other jobs go on", file=sys.stderr, flush=True)
         return {"status": "FAILED", "error": f"{type(failure).__name__}: {failure}"}
+    if tracker.run_id is None:  # the store never created the run (terminate said why)
+        with exit_on_user_error("tracking error"):
+            raise tracking.TrackingStoreError(
+                f"MLflow tracking store {tracker.uri}: no run was created "
+                f"({tracker.create_error or 'no answer in time'}); the job ran and its record "
+                f"is in {run_dir}")
     _print_summary(cfg, summary, run_dir, tracker)
     return summary
 
@@ -326,16 +337,44 @@ def moved_key_hint(argv: list[str]) -> str:
     return f"the deform task's loop settings are under task.servo: {', '.join(old)} is now {new}"
 
 
+def _start_helper(argv: list[str]) -> None:
+    """Take (or start) MLflow's helper process for the one job of ``argv``, before Hydra
+    composes it (:mod:`rodexp.tracking.sink`, :mod:`rodexp.tracking.spawn`)."""
+    from rodexp.tracking.sink import ProcessSink
+
+    _HELPER.clear()
+    with exit_on_user_error():
+        try:
+            helper = ProcessSink.for_command(argv)
+        except ValueError as exc:  # a bad RODEXP_MLFLOW_PROCESS
+            raise registry.PluginConfigError(str(exc)) from None
+        except OSError as exc:  # cannot start a process: MLflow's client here, as always
+            print(f"[rodexp] warning: cannot start the MLflow helper process ({exc}); "
+                  "this process sends the run's records", file=sys.stderr, flush=True)
+            helper = None
+    if helper is not None:
+        _HELPER.append(helper)
+
+
 def main(argv: list[str] | None = None) -> Any:
     """The ``rodexp`` command (``argv`` None: ``sys.argv``). After Ctrl-C the command exits
     with status 130 at once (``os._exit``, see :func:`_fast_exit`); called with ``argv`` from
     Python it raises ``SystemExit(130)`` instead."""
-    import hydra
-
     from_command_line = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in ("--list", "list"):
         return _list(argv[1:])
+    _start_helper(argv)  # first: MLflow's import in the helper overlaps all that follows
+    try:
+        return _main(argv, from_command_line)
+    finally:
+        while _HELPER:  # not taken by a job (a config error, a multirun, --cfg ...)
+            _HELPER.pop().close()
+
+
+def _main(argv: list[str], from_command_line: bool) -> Any:
+    import hydra
+
     if argv and argv[0] == "--recover":
         from rodexp.recovery import recover
 

@@ -108,7 +108,8 @@ def requirements_text(packages: dict[str, str] | None = None,
 
 
 def blas_info() -> list[dict[str, Any]]:
-    """The BLAS / OpenMP libraries loaded in this process (threadpoolctl), or []."""
+    """The BLAS / OpenMP libraries loaded in this process (threadpoolctl), or []; sorted, so
+    that the list does not depend on the order in which the job loaded them."""
     try:
         import numpy  # noqa: F401 - loads the BLAS threadpoolctl reports
         from threadpoolctl import threadpool_info
@@ -116,7 +117,8 @@ def blas_info() -> list[dict[str, Any]]:
         return []
     keep = ("user_api", "internal_api", "prefix", "version", "architecture", "num_threads",
             "threading_layer")
-    return [{k: d.get(k) for k in keep if d.get(k) is not None} for d in threadpool_info()]
+    libs = [{k: d.get(k) for k in keep if d.get(k) is not None} for d in threadpool_info()]
+    return sorted(libs, key=lambda d: tuple(str(d.get(k, "")) for k in keep))
 
 
 @functools.lru_cache(maxsize=1)

@@ -33,7 +33,13 @@ Every record goes to the run folder first: per-step metrics are appended to ``me
 as they happen (flushed each line, so a killed process keeps every completed step), artifacts
 are written there before they are sent. Figures are rendered last, once the task's results are
 recorded (:meth:`Tracker.log_figure`). MLflow gets everything from ONE background thread
-(:class:`~rodexp.tracking.uploader.Uploader`) that sends the queued records in order: metrics
+(:class:`~rodexp.tracking.uploader.Uploader`) that sends the queued records in order
+through a *sink* (:mod:`~rodexp.tracking.sink`): MLflow's client in this process, or, for a
+stand-alone ``rodexp`` job, in a helper process started with the command
+(:mod:`~rodexp.tracking.spawn`, ``RODEXP_MLFLOW_PROCESS``), so that MLflow's import and the
+opening of its store overlap the job's own start; the run is then created by the uploader
+as its first record, and :attr:`Tracker.run_id` waits for it. The records are the same
+either way: metrics
 in batches (at most every ``flush_every_s`` seconds or ``flush_every_n`` values), params, tags,
 artifacts, and at the end the run's status; MLflow's ``log_batch`` keeps each request within
 its limits. A record leaves the queue only once MLflow has it. When the store does not
@@ -53,6 +59,12 @@ the final status; the metrics are in ``metrics.jsonl``) and the command says so:
 At the start, :func:`check_store` fails within a few seconds, with a message that names the
 URI, when the store cannot be used: an HTTP server that does not answer (``/health``), a
 SQLite database or folder that cannot be written, a file that is not a database.
+With the helper process, the run itself is created a few seconds later, while the task runs:
+a store that refuses it then (an experiment of that name that was deleted, say) is reported
+when the job ends (``[rodexp] tracking error: ...``, exit status 2), and the job's record
+stays in its run folder; a job interrupted before the helper created its run (the first 2-3
+s) leaves no run in MLflow, as an interrupt during MLflow's import always did. If the helper
+ends (killed, crashed), the job's own process sends the rest, with a warning.
 
 A run that raises is marked FAILED with its traceback as an artifact, and keeps what it
 logged; an interrupted run (SIGINT, SIGTERM) is marked KILLED. A run that logs nothing for a
@@ -77,53 +89,60 @@ with SIGKILL leaves its parent RUNNING: ``rodexp --recover SWEEP_DIR`` recovers 
 closes the parent.
 """
 
-from rodexp.tracking.context import RunContext
-from rodexp.tracking.params import MAX_PARAM_KEY, MAX_PARAM_VALUE, flatten, params_from_config
-from rodexp.tracking.run import (
-    FINAL_FLUSH_S,
-    INTERRUPT_FLUSH_S,
-    Tracker,
-    _where_main_thread_is,
-    failure_artifact,
-    run_name,
-    start_run,
-)
-from rodexp.tracking.store import (
-    CHECK_TIMEOUT_S,
-    CONFIG_ERROR_FILE,
-    HTTP_DEFAULTS,
-    PARENT_FILE,
-    PENDING_FILE,
-    RUN_FILE,
-    TAG_JOB,
-    TAG_KIND,
-    TAG_OVERRIDES,
-    TAG_SWEEP,
-    TAG_SWEEP_ID,
-    TAG_TASK,
-    TrackingStoreError,
-    announce_if_new,
-    bound_http_retries,
-    check_store,
-    experiment_name,
-    get_or_create_experiment,
-    open_client,
-    output_root,
-    retry,
-    sqlite_path,
-    tracking_uri,
-    ui_address,
-)
-from rodexp.tracking.sweep import (
-    LAST_SWEEP,
-    OPEN_PARENTS,
-    SweepCallback,
-    _close_parent_if_open,
-    close_open_parents,
-    count_config_errors,
-    read_parent,
-)
-from rodexp.tracking.uploader import MAX_BACKOFF_S, MAX_BATCH_METRICS, Uploader
+import importlib
+from typing import Any
+
+#: where each name of this package lives (imported when first used: the MLflow helper
+#: process, :mod:`rodexp.tracking.worker`, needs only :mod:`~rodexp.tracking.sink`)
+_WHERE = {
+    "RunContext": "context",
+    "MAX_PARAM_KEY": "params",
+    "MAX_PARAM_VALUE": "params",
+    "flatten": "params",
+    "params_from_config": "params",
+    "FINAL_FLUSH_S": "run",
+    "INTERRUPT_FLUSH_S": "run",
+    "Tracker": "run",
+    "_where_main_thread_is": "run",
+    "failure_artifact": "run",
+    "run_name": "run",
+    "start_run": "run",
+    "CHECK_TIMEOUT_S": "store",
+    "CONFIG_ERROR_FILE": "store",
+    "HTTP_DEFAULTS": "store",
+    "PARENT_FILE": "store",
+    "PENDING_FILE": "store",
+    "RUN_FILE": "store",
+    "TAG_JOB": "store",
+    "TAG_KIND": "store",
+    "TAG_OVERRIDES": "store",
+    "TAG_SWEEP": "store",
+    "TAG_SWEEP_ID": "store",
+    "TAG_TASK": "store",
+    "TrackingStoreError": "store",
+    "announce_if_new": "store",
+    "bound_http_retries": "store",
+    "check_store": "store",
+    "experiment_name": "store",
+    "get_or_create_experiment": "store",
+    "open_client": "store",
+    "output_root": "store",
+    "retry": "store",
+    "sqlite_path": "store",
+    "tracking_uri": "store",
+    "ui_address": "store",
+    "LAST_SWEEP": "sweep",
+    "OPEN_PARENTS": "sweep",
+    "SweepCallback": "sweep",
+    "_close_parent_if_open": "sweep",
+    "close_open_parents": "sweep",
+    "count_config_errors": "sweep",
+    "read_parent": "sweep",
+    "MAX_BACKOFF_S": "uploader",
+    "MAX_BATCH_METRICS": "uploader",
+    "Uploader": "uploader",
+}
+
 
 __all__ = [
     "CHECK_TIMEOUT_S", "CONFIG_ERROR_FILE", "FINAL_FLUSH_S", "HTTP_DEFAULTS", "INTERRUPT_FLUSH_S",
@@ -136,3 +155,16 @@ __all__ = [
     "get_or_create_experiment", "open_client", "output_root", "params_from_config", "read_parent",
     "retry", "run_name", "sqlite_path", "start_run", "tracking_uri", "ui_address",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'rodexp.tracking' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"rodexp.tracking.{module}"), name)
+    globals()[name] = value  # bound once, as an import would
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_WHERE))

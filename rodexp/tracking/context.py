@@ -32,8 +32,12 @@ class RunContext:
         self.cache_dir = self.cache_dir.expanduser().resolve()
         self.seed = int(cfg.get("seed", 0) or 0)
         self.tracker = tracker
-        self.run_id = tracker.run_id
         self.overrides = list(overrides or [])
+
+    @property
+    def run_id(self) -> str | None:
+        """The MLflow run's id (the tracker's: it may wait for the run to be created)."""
+        return self.tracker.run_id
 
     def create(self, kind: str, **overrides: Any) -> Any:
         """Instantiate the plugin selected in config group ``kind``."""

@@ -24,14 +24,11 @@ from rodexp.tracking.store import (
     TAG_SWEEP,
     TAG_SWEEP_ID,
     TAG_TASK,
-    TrackingStoreError,
     announce_if_new,
     check_store,
     experiment_name,
-    get_or_create_experiment,
     open_client,
     output_root,
-    retry,
     tracking_uri,
 )
 from rodexp.tracking.sweep import read_parent
@@ -75,26 +72,35 @@ class Tracker:
     def __init__(
         self,
         uri: str,
-        run_id: str,
+        run_id: str | None,
         run_dir: Path,
         flush_every_s: float = 2.0,
         flush_every_n: int = 500,
         experiment_id: str | None = None,
         name: str = "",
+        sink: Any = None,
+        create: Mapping[str, Any] | None = None,
     ) -> None:
-        from mlflow.entities import Metric  # noqa: F401 - fail early if mlflow is broken
+        """``sink``: where the records go (:mod:`rodexp.tracking.sink`; default MLflow's
+        client here). ``create``: the run is not created yet; the uploader creates it first
+        (``run_id`` None, the keyword arguments of the sink's ``create_run``)."""
+        from rodexp.tracking.sink import LocalSink
 
         self.uri = uri
-        self.run_id = run_id
         self.experiment_id = experiment_id
         self.name = name
         self.run_dir = Path(run_dir)
-        self.client = open_client(uri)
+        self.client = sink if sink is not None else LocalSink(uri, open_client(uri))
         self.flush_every_s = flush_every_s
         self.flush_every_n = flush_every_n
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self._jsonl = open(self.run_dir / "metrics.jsonl", "a", buffering=1)  # noqa: SIM115
-        self._uploader = Uploader(self.client, uri, run_id, flush_every_s, flush_every_n)
+        self._announce_lock = threading.Lock()
+        self._announce = False  # print the run's line once it exists (announce())
+        self._uploader = Uploader(self.client, uri, run_id, flush_every_s, flush_every_n,
+                                  on_created=self._created, name=self.run_dir.name[-16:])
+        if create is not None:
+            self._uploader.put([("create", dict(create))], urgent=True)
         self._t0 = time.monotonic()
         self._last_step: tuple[int, float | None] | None = None
         self._n_steps = 0
@@ -103,7 +109,49 @@ class Tracker:
         every = float(os.environ.get("RODEXP_PROGRESS_S", "30") or 0)
         if every > 0:
             threading.Thread(target=self._progress, args=(every,), daemon=True,
-                             name=f"rodexp-progress-{run_id[:8]}").start()
+                             name=f"rodexp-progress-{self.run_dir.name[-16:]}").start()
+
+    # -- the run -------------------------------------------------------------------------
+    @property
+    def run_id(self) -> str | None:
+        """The MLflow run's id; while the uploader is still creating the run (a job whose
+        MLflow client is in the helper process), this waits for it. None when the store
+        refused to create it (:attr:`create_error`)."""
+        up = self._uploader
+        if up.run_id is None and not up.created.is_set() and not up.stopped:
+            up.wake()
+            while not up.created.wait(0.05) and not up.stopped:
+                pass
+        return up.run_id
+
+    @property
+    def create_error(self) -> str:
+        """Why the store did not create this run ('' when it did, or has not answered)."""
+        return self._uploader.create_error
+
+    def _created(self, experiment_id: str, run_id: str) -> None:
+        """The uploader created the run: the run folder's ``mlflow_run.json``, the line."""
+        self.experiment_id = experiment_id
+        try:
+            write_run_file(self.run_dir, run_id, experiment_id, self.uri)
+        except OSError as exc:
+            print(f"[rodexp] warning: cannot write {self.run_dir / RUN_FILE}: {exc}",
+                  file=sys.stderr, flush=True)
+        with self._announce_lock:
+            if self._announce:
+                self._print_run_line(run_id)
+
+    def announce(self) -> None:
+        """Print ``[rodexp] MLflow run <id> ...`` now if the run exists, else once it does."""
+        with self._announce_lock:
+            self._announce = True
+            run_id = self._uploader.run_id
+            if run_id is not None:
+                self._print_run_line(run_id)
+
+    def _print_run_line(self, run_id: str) -> None:
+        print(f"[rodexp] MLflow run {run_id} (experiment {self.name!r}) at {self.uri}",
+              flush=True)
 
     # -- metrics -------------------------------------------------------------------------
     def log_metric(self, key: str, value: Any, step: int | None = None) -> None:
@@ -111,8 +159,6 @@ class Tracker:
 
     def log_metrics(self, metrics: Mapping[str, Any], step: int | None = None) -> None:
         """Append one line to ``metrics.jsonl`` (the record), then queue the values."""
-        from mlflow.entities import Metric
-
         now_ms = int(time.time() * 1000)
         record: dict[str, Any] = {"t": now_ms / 1000.0}
         if step is not None:
@@ -124,8 +170,7 @@ class Tracker:
                 record[key] = None if value is None else str(value)
                 continue  # MLflow rejects NaN/inf in some stores: kept in the local file only
             record[key] = v
-            new.append(("metric", Metric(key=key, value=v, timestamp=now_ms,
-                                         step=int(step or 0))))
+            new.append(("metric", (key, v, now_ms, int(step or 0))))
         self._jsonl.write(json.dumps(record) + "\n")
         self._uploader.put(new)
         if step is not None:
@@ -139,20 +184,18 @@ class Tracker:
         up = self._uploader
         up.wake()
         t0 = time.monotonic()
-        while not up.idle():
+        while not up.idle() and not up.stopped:
             now = time.monotonic()
             if timeout_s is not None and now - t0 >= timeout_s:
                 return False
             if up.down_since is not None and now - max(t0, up.down_since) >= FINAL_FLUSH_S:
                 return False
             time.sleep(0.01)
-        return True
+        return up.idle()
 
     # -- params, tags, artifacts ---------------------------------------------------------
     def log_params(self, params: Mapping[str, Any]) -> None:
-        from mlflow.entities import Param
-
-        items = [Param(str(k)[:MAX_PARAM_KEY], str(v)[:MAX_PARAM_VALUE]) for k, v in params.items()]
+        items = [(str(k)[:MAX_PARAM_KEY], str(v)[:MAX_PARAM_VALUE]) for k, v in params.items()]
         if items:  # one record: MLflow's log_batch splits it into batches within its limits
             self._uploader.put([("params", items)])
 
@@ -160,9 +203,7 @@ class Tracker:
         self.set_tags({key: value})
 
     def set_tags(self, tags: Mapping[str, Any]) -> None:
-        from mlflow.entities import RunTag
-
-        self._uploader.put([("tags", [RunTag(k, str(v)[:5000]) for k, v in tags.items()])])
+        self._uploader.put([("tags", [(str(k), str(v)[:5000]) for k, v in tags.items()])])
 
     def log_artifact(self, local_path: str | Path, artifact_path: str | None = None) -> None:
         """Queue a file or folder that exists on disk (do not change it afterwards)."""
@@ -249,7 +290,9 @@ class Tracker:
         accepts records, or at most ``final_flush_s`` once it stopped answering, or at most
         ``interrupt_flush_s`` for a KILLED run (Ctrl-C again stops the wait). What it did not
         get is written to ``mlflow_pending.jsonl`` for ``rodexp --recover``. Returns True if
-        MLflow has everything."""
+        MLflow has everything. A run that the store never created (:attr:`create_error`, or
+        interrupted before the helper process created it) keeps its record in the run folder
+        only, and this says so."""
         if status != "KILLED":
             try:
                 self._render_figures()
@@ -264,7 +307,7 @@ class Tracker:
         t0 = time.monotonic()
         told = False
         try:
-            while not up.idle():
+            while not up.idle() and not up.stopped:
                 now = time.monotonic()
                 if not told and now - t0 >= 3.0 and status != "KILLED":
                     told = True
@@ -279,8 +322,15 @@ class Tracker:
         except KeyboardInterrupt:
             pass
         left = up.stop()
+        self.client.close()
         if not left:
             return True
+        if up.run_id is None:
+            why = up.create_error or "no answer in time"
+            print(f"[rodexp] warning: MLflow at {self.uri} did not create this job's run "
+                  f"({why}); its record is in {self.run_dir} only (metrics.jsonl, "
+                  "config.yaml, the artifacts)", file=sys.stderr, flush=True)
+            return False
         self._write_pending(left, status)
         n_metrics = sum(r[0] == "metric" for r in left)
         print(f"[rodexp] warning: MLflow at {self.uri} did not receive {n_metrics} metric "
@@ -295,9 +345,9 @@ class Tracker:
         for rec in left:
             kind = rec[0]
             if kind == "params":
-                lines.append({"op": "params", "params": {p.key: p.value for p in rec[1]}})
+                lines.append({"op": "params", "params": dict(rec[1])})
             elif kind == "tags":
-                lines.append({"op": "tags", "tags": {t.key: t.value for t in rec[1]}})
+                lines.append({"op": "tags", "tags": dict(rec[1])})
             elif kind == "artifact":
                 lines.append({"op": "artifact", "local": rec[1], "artifact_path": rec[2]})
             elif kind == "terminate":
@@ -317,24 +367,37 @@ def run_name(task: str, overrides: list[str], job: int | None = None) -> str:
 
 
 
-def start_run(cfg: Any, run_dir: Path, hydra_cfg: Any | None) -> Tracker:
+def write_run_file(run_dir: Path, run_id: str, experiment_id: str, uri: str) -> None:
+    """``<run dir>/mlflow_run.json``: what ``rodexp --recover`` needs to find the run."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / RUN_FILE).write_text(json.dumps(
+        {"run_id": run_id, "experiment_id": experiment_id, "tracking_uri": uri,
+         "run_dir": str(run_dir)}, indent=2))
+
+
+def start_run(cfg: Any, run_dir: Path, hydra_cfg: Any | None, sink: Any = None) -> Tracker:
     """Create the MLflow run of one job (after :func:`check_store`) and queue its params,
-    tags and config artifacts; write ``<run dir>/mlflow_run.json`` (what ``--recover`` needs)."""
+    tags and config artifacts; write ``<run dir>/mlflow_run.json`` (what ``--recover`` needs).
+
+    ``sink``: a :class:`~rodexp.tracking.sink.ProcessSink` (MLflow's client in the helper
+    process, started by the ``rodexp`` command): the run is then created by the uploader as
+    its first record, while the job goes on (``mlflow_run.json`` is written and the run's
+    line printed once it exists; a store that refuses to create it is reported at the end,
+    :meth:`Tracker.terminate`). None: MLflow's client in this process, the run created here.
+    """
     from omegaconf import OmegaConf
 
     from rodexp import environment
+    from rodexp.tracking.sink import LocalSink
 
     root = output_root(cfg)
     uri = tracking_uri(root)
     announce_if_new(uri, check_store(uri))
-    client = open_client(uri)
     exp_name = experiment_name(cfg)
-    try:
-        exp_id = get_or_create_experiment(client, exp_name, root, uri)
-    except Exception as exc:  # noqa: BLE001 - a store that answered the check but fails here
-        raise TrackingStoreError(f"MLflow tracking store {uri}: cannot open experiment "
-                                 f"{exp_name!r}: {type(exc).__name__}: "
-                                 f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
+    if sink is None:
+        sink = LocalSink(uri, open_client(uri))
+    else:
+        sink.bind(uri)
     run_dir = Path(run_dir)
     tags: dict[str, str] = {TAG_TASK: exp_name, TAG_KIND: "job", "rodexp.run_dir": str(run_dir)}
     overrides: list[str] = []
@@ -361,18 +424,14 @@ def start_run(cfg: Any, run_dir: Path, hydra_cfg: Any | None) -> Tracker:
         tags["rodexp.features_config"] = "model (logged when it is loaded)"
     env_dir, env_tags = environment.record(run_dir / "environment")
     tags.update(env_tags)
-    try:
-        run = retry(client.create_run, exp_id, run_name=run_name(exp_name, overrides, job),
-                     tags=tags)
-    except Exception as exc:  # noqa: BLE001
-        raise TrackingStoreError(f"MLflow tracking store {uri}: cannot create a run: "
-                                 f"{type(exc).__name__}: "
-                                 f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / RUN_FILE).write_text(json.dumps(
-        {"run_id": run.info.run_id, "experiment_id": exp_id, "tracking_uri": uri,
-         "run_dir": str(run_dir)}, indent=2))
-    tracker = Tracker(uri, run.info.run_id, run_dir, experiment_id=exp_id, name=exp_name)
+    create = {"experiment": exp_name, "root": str(root),
+              "run_name": run_name(exp_name, overrides, job), "tags": tags}
+    if isinstance(sink, LocalSink):
+        exp_id, run_id = sink.create_run(**create)
+        write_run_file(run_dir, run_id, exp_id, uri)
+        tracker = Tracker(uri, run_id, run_dir, experiment_id=exp_id, name=exp_name, sink=sink)
+    else:
+        tracker = Tracker(uri, None, run_dir, name=exp_name, sink=sink, create=create)
     tracker.log_params(params)
     cfg_path = run_dir / "config.yaml"
     cfg_path.write_text(OmegaConf.to_yaml(cfg, resolve=True))

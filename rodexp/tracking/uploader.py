@@ -36,14 +36,25 @@ def _permanent(exc: BaseException) -> bool:
 class Uploader:
     """The one thread that sends a run's records to MLflow, in order (module docstring).
 
-    Records are tuples: ``("metric", Metric)``, ``("params", [Param])``, ``("tags",
-    [RunTag])``, ``("artifact", local path, artifact path or None)``, ``("terminate",
-    status)``. Consecutive metrics are sent as one ``log_batch``.
+    Records are tuples of plain data: ``("metric", (key, value, timestamp_ms, step))``,
+    ``("params", [(key, value)])``, ``("tags", [(key, value)])``, ``("artifact", local path,
+    artifact path or None)``, ``("terminate", status)``, and first, when the run is created
+    here, ``("create", keyword arguments of create_run)``. Consecutive metrics are sent as
+    one ``log_batch``. ``client``: a sink (:mod:`rodexp.tracking.sink`).
+
+    ``run_id`` is None until the run exists (``created`` is set then, and also when its
+    creation failed: ``create_error`` says why, and nothing more is sent);
+    ``on_created(experiment_id, run_id)`` is called in this thread when it was created here.
     """
 
-    def __init__(self, client: Any, uri: str, run_id: str, flush_every_s: float,
-                 flush_every_n: int) -> None:
+    def __init__(self, client: Any, uri: str, run_id: str | None, flush_every_s: float,
+                 flush_every_n: int, on_created: Any = None, name: str = "") -> None:
         self.client, self.uri, self.run_id = client, uri, run_id
+        self.on_created = on_created
+        self.created = threading.Event()
+        if run_id is not None:
+            self.created.set()
+        self.create_error = ""
         self.flush_every_s, self.flush_every_n = flush_every_s, flush_every_n
         self._queue: collections.deque = collections.deque()
         self._inflight: list = []
@@ -58,8 +69,8 @@ class Uploader:
         self.n_sent = 0
         self.n_dropped = 0
         self._failures = 0  # consecutive failures of the record at the head of the queue
-        self._thread = threading.Thread(target=self._run, name=f"rodexp-mlflow-{run_id[:8]}",
-                                        daemon=True)
+        self._thread = threading.Thread(
+            target=self._run, name=f"rodexp-mlflow-{name or (run_id or '')[:8]}", daemon=True)
         self._thread.start()
 
     # -- the caller's side (never blocks on the network) ----------------------------------
@@ -161,6 +172,12 @@ class Uploader:
                 retry(c.log_artifact, self.run_id, str(local), artifact_path)
         elif kind == "terminate":
             retry(c.set_terminated, self.run_id, batch[0][1])
+        elif kind == "create":
+            exp_id, run_id = retry(c.create_run, **batch[0][1])
+            self.run_id = run_id
+            if self.on_created is not None:
+                self.on_created(exp_id, run_id)
+            self.created.set()
         else:  # pragma: no cover - only the kinds above are queued
             raise ValueError(f"unknown record {kind!r}")
 
@@ -174,6 +191,14 @@ class Uploader:
             try:
                 self._send(batch)
             except Exception as exc:  # noqa: BLE001 - classified below
+                if batch[0][0] == "create":  # no run: nothing else can be sent
+                    self.create_error = str(exc).splitlines()[0] if str(exc) else repr(exc)
+                    with self._cv:
+                        self._inflight = []
+                        self._queue.appendleft(batch[0])
+                        self._stop = True
+                    self.created.set()
+                    return True
                 self._failures += 1
                 reachable = None
                 if not _permanent(exc) and self._failures >= 5:

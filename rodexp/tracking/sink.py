@@ -1,0 +1,237 @@
+"""Where a run's records go: MLflow's client in this process, or in a helper process.
+
+The uploader (:mod:`rodexp.tracking.uploader`) sends plain records, no MLflow objects:
+metrics ``(key, value, timestamp_ms, step)``, params and tags ``(key, value)``, artifacts by
+path, the run's creation and its final status. A *sink* takes them:
+
+* :class:`LocalSink`: MLflow's client in this process (MLflow is imported when first used).
+* :class:`ProcessSink`: the same client in a helper process (``python -m
+  rodexp.tracking.worker``), started by the ``rodexp`` command before Hydra composes the
+  config. Importing MLflow and opening its SQLite store take about 2.5 s (MLflow's client,
+  SQLAlchemy, alembic and MLflow's 75 table models; ``scripts/bench_startup`` measures it as
+  the "MLflow floor"); in the helper they overlap the job's own start (Hydra, the task's
+  imports, the features) instead of preceding it, and the run is created there as the first
+  record (a stand-alone job reads its run id from the uploader, :attr:`Tracker.run_id`).
+  Every call waits for the helper's answer, so the uploader's rules (a record leaves its queue
+  once MLflow has it, retries, backoff, the pending file) are the same as in-process.
+  If the helper ends (killed, crashed), the sink says so once on stderr and goes on with a
+  :class:`LocalSink` in this process: nothing is lost, it only costs MLflow's import here.
+
+Which one a job uses: :mod:`rodexp.tracking.spawn` (``RODEXP_MLFLOW_PROCESS``).
+"""
+
+from __future__ import annotations
+
+import pickle
+import subprocess
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+from rodexp.tracking import spawn
+from rodexp.tracking.store import (
+    TrackingStoreError,
+    get_or_create_experiment,
+    open_client,
+    retry,
+)
+
+CLOSE_WAIT_S = 10.0  # close(): how long the helper may take to end before it is killed
+
+
+class LocalSink:
+    """MLflow's client in this process, opened at the first call (module docstring)."""
+
+    def __init__(self, uri: str, client: Any = None) -> None:
+        self.uri = uri
+        self._client = client
+
+    @property
+    def client(self) -> Any:
+        if self._client is None:
+            self._client = open_client(self.uri)
+        return self._client
+
+    def create_run(self, experiment: str, root: str, run_name: str,
+                   tags: dict[str, str]) -> tuple[str, str]:
+        """Create the run in experiment ``experiment`` (created with its artifacts under
+        ``root``/mlartifacts if new); ``(experiment_id, run_id)``. TrackingStoreError when
+        the store refuses."""
+        uri, client = self.uri, self.client
+        try:
+            exp_id = get_or_create_experiment(client, experiment, Path(root), uri)
+        except Exception as exc:  # noqa: BLE001 - a store that answered the check fails here
+            raise TrackingStoreError(f"MLflow tracking store {uri}: cannot open experiment "
+                                     f"{experiment!r}: {_first_line(exc)}") from None
+        try:
+            run = retry(client.create_run, exp_id, run_name=run_name, tags=tags)
+        except Exception as exc:  # noqa: BLE001
+            raise TrackingStoreError(f"MLflow tracking store {uri}: cannot create a run: "
+                                     f"{_first_line(exc)}") from None
+        return exp_id, run.info.run_id
+
+    def log_batch(self, run_id: str, metrics=(), params=(), tags=()) -> None:
+        """metrics: ``(key, value, timestamp_ms, step)``; params, tags: ``(key, value)``."""
+        from mlflow.entities import Metric, Param, RunTag
+
+        self.client.log_batch(
+            run_id, metrics=[Metric(key=k, value=v, timestamp=t, step=s) for k, v, t, s in metrics],
+            params=[Param(k, v) for k, v in params], tags=[RunTag(k, v) for k, v in tags])
+
+    def log_artifact(self, run_id: str, local: str, artifact_path: str | None = None) -> None:
+        self.client.log_artifact(run_id, local, artifact_path)
+
+    def log_artifacts(self, run_id: str, local: str, artifact_path: str | None = None) -> None:
+        self.client.log_artifacts(run_id, local, artifact_path)
+
+    def set_terminated(self, run_id: str, status: str) -> None:
+        self.client.set_terminated(run_id, status)
+
+    def close(self) -> None:
+        pass
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc)
+    return f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}"
+
+
+class RemoteError(Exception):
+    """An error raised in the helper process, with MLflow's ``error_code`` if it had one."""
+
+    def __init__(self, message: str, error_code: str | None = None) -> None:
+        super().__init__(message)
+        if error_code is not None:
+            self.error_code = error_code
+
+
+#: error types the helper sends back as themselves (the uploader classifies by type)
+_AS_THEMSELVES = {t.__name__: t for t in (FileNotFoundError, IsADirectoryError, TypeError,
+                                            ValueError, TrackingStoreError)}
+
+
+def describe(exc: BaseException) -> tuple[str, str, str | None]:
+    """What the helper sends back of an error: (type name, message, MLflow error code)."""
+    code = getattr(exc, "error_code", None)
+    return type(exc).__name__, str(exc), None if code is None else str(code)
+
+
+def rebuild(desc: tuple[str, str, str | None]) -> Exception:
+    """The exception of :func:`describe`'s answer, for this process."""
+    name, message, code = desc
+    cls = _AS_THEMSELVES.get(name)
+    if cls is not None and code is None:
+        return cls(message)
+    return RemoteError(f"{name}: {message}" if message else name, code)
+
+
+class ProcessSink:
+    """A :class:`LocalSink` in the helper process ``python -m rodexp.tracking.worker``
+    (module docstring). :meth:`start` spawns it; :meth:`bind` names the store."""
+
+    def __init__(self, proc: subprocess.Popen) -> None:
+        self.proc = proc
+        self.uri: str | None = None
+        self._lock = threading.Lock()
+        self._local: LocalSink | None = None
+        self._bound = False  # the helper was told the store (at the first call)
+        self.ended = ""  # why the helper is no longer used ("" while it is)
+
+    @classmethod
+    def for_command(cls, argv: list[str]) -> ProcessSink | None:
+        """The helper of the command with ``argv``: the one :mod:`rodexp.launch` started,
+        else a new one if :func:`spawn.wanted` (ValueError: a bad RODEXP_MLFLOW_PROCESS)."""
+        if spawn.STARTED:
+            return cls(spawn.STARTED.pop())
+        if not spawn.wanted(argv):
+            return None
+        proc = spawn.start(argv)
+        return cls(proc) if proc is not None else None
+
+    @property
+    def in_process(self) -> bool:
+        """True once the records go through this process's own client (helper ended)."""
+        return self._local is not None
+
+    def bind(self, uri: str) -> None:
+        """Use the store ``uri``; the helper is told with the first call (no wait here)."""
+        self.uri = uri
+
+    def _ask(self, name: str, *args: Any, **kwargs: Any) -> tuple[bool, Any]:
+        pickle.dump((name, args, kwargs), self.proc.stdin)
+        self.proc.stdin.flush()
+        return pickle.load(self.proc.stdout)
+
+    def _call(self, name: str, *args: Any, **kwargs: Any) -> Any:
+        with self._lock:
+            if self._local is None:
+                try:
+                    if not self._bound:
+                        ok, value = self._ask("bind", self.uri)
+                        if not ok:
+                            raise rebuild(value)
+                        self._bound = True
+                    ok, value = self._ask(name, *args, **kwargs)
+                except (OSError, EOFError, pickle.UnpicklingError) as exc:
+                    self._fall_back(exc)
+                else:
+                    if ok:
+                        return value
+                    raise rebuild(value)
+            return getattr(self._local, name)(*args, **kwargs)
+
+    def _fall_back(self, exc: BaseException) -> None:
+        code = self.proc.poll()
+        how = f"exit status {code}" if code is not None else type(exc).__name__
+        self.ended = f"the MLflow helper process ended ({how})"
+        print(f"[rodexp] warning: {self.ended}; this process sends the run's records itself",
+              file=sys.stderr, flush=True)
+        self._local = LocalSink(self.uri or "")
+        self._stop_helper()
+
+    def create_run(self, *args: Any, **kwargs: Any) -> tuple[str, str]:
+        return self._call("create_run", *args, **kwargs)
+
+    def log_batch(self, run_id: str, metrics=(), params=(), tags=()) -> None:
+        self._call("log_batch", run_id, list(metrics), list(params), list(tags))
+
+    def log_artifact(self, run_id: str, local: str, artifact_path: str | None = None) -> None:
+        self._call("log_artifact", run_id, local, artifact_path)
+
+    def log_artifacts(self, run_id: str, local: str, artifact_path: str | None = None) -> None:
+        self._call("log_artifacts", run_id, local, artifact_path)
+
+    def set_terminated(self, run_id: str, status: str) -> None:
+        self._call("set_terminated", run_id, status)
+
+    def close(self) -> None:
+        """End the helper (every call it answered is in the store); idempotent. It exits
+        at once when its input closes; a thread reaps it (killed after ``CLOSE_WAIT_S``).
+        A helper that was never used (a config error) is killed at once: it has nothing to
+        send, and would otherwise finish importing MLflow first."""
+        with self._lock:
+            if not self.ended:
+                self.ended = "closed"
+            if not self._bound and self.proc.poll() is None:
+                self.proc.kill()
+            self._stop_helper()
+
+    def _stop_helper(self) -> None:
+        proc = self.proc
+        for stream in (proc.stdin, proc.stdout):
+            try:
+                stream.close()
+            except OSError:
+                pass
+        if proc.poll() is None:
+            threading.Thread(target=_reap, args=(proc,), daemon=True,
+                             name="rodexp-mlflow-reap").start()
+
+
+def _reap(proc: subprocess.Popen) -> None:
+    try:
+        proc.wait(timeout=CLOSE_WAIT_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
