@@ -206,6 +206,10 @@ def run(cfg: Any) -> dict[str, float]:
         print(f"[rodexp] job #{hc.job.num} not run; the other jobs go on", file=sys.stderr,
               flush=True)
         return {"status": "FAILED", "error": f"{type(exc).__name__}: {exc}"}
+    except BaseException:
+        if helper is not None:  # nothing was queued that the job waits for
+            helper.close()
+        raise
     print(f"[rodexp] task {cfg.task.name}: run folder {run_dir}", flush=True)
     tracker.announce()  # the MLflow run's line: now, or once the helper created the run
     previous = signal.getsignal(signal.SIGTERM)

@@ -10,7 +10,11 @@ behind:
 * a run whose tracking store stopped answering: what it did not send is listed in
   ``<run dir>/mlflow_pending.jsonl`` (params, tags, artifacts, the final status), the
   metrics are in ``metrics.jsonl``;
-* a sweep killed with SIGKILL: its parent run stays RUNNING, and so may its jobs.
+* a sweep killed with SIGKILL: its parent run stays RUNNING, and so may its jobs;
+* a stand-alone job whose MLflow helper process had not created its run yet (killed in its
+  first seconds, or a store that refused or did not answer then): there is no run at all,
+  and ``<run dir>/mlflow_create.json`` says how to create it (its tags, params and first
+  artifacts).
 
 ``recover(path)`` puts all of it into MLflow::
 
@@ -26,8 +30,10 @@ uploads nothing twice.
 
 The run is found by ``<run dir>/mlflow_run.json`` (written when the run starts, with the
 tracking URI it used), or for older folders by the tag ``rodexp.run_dir`` (folder names with
-quotes included). The store is checked first (:func:`rodexp.tracking.check_store`), so an
-unreachable one fails within seconds, naming the URI.
+quotes included); failing both, it is created from ``mlflow_create.json``, and the params
+and first artifacts recorded there that the run lacks are sent. The store is checked first
+(:func:`rodexp.tracking.check_store`), so an unreachable one fails within seconds, naming the
+URI.
 """
 
 from __future__ import annotations
@@ -125,6 +131,57 @@ def find_run(run_dir: Path, uri: str | None = None) -> Any:
     raise RecoveryError(f"no MLflow run has tag rodexp.run_dir = {run_dir} in {uri}")
 
 
+def _create_record(run_dir: Path) -> dict[str, Any] | None:
+    """``mlflow_create.json`` of a job whose run the MLflow helper process created (or was
+    to create), or None."""
+    path = run_dir / tracking.CREATE_FILE
+    if not path.is_file():
+        return None
+    try:
+        saved = json.loads(path.read_text())
+        saved["create"]["experiment"]  # noqa: B018 - the part create_run needs
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise RecoveryError(f"{path}: not a run's creation record ({exc})") from None
+    return saved
+
+
+def _create_run(run_dir: Path, uri: str, client: Any, saved: dict[str, Any]) -> Any:
+    """Create the run of a job whose helper process never did (killed, or the store refused
+    or did not answer then) from its creation record; write ``mlflow_run.json``."""
+    from rodexp.tracking.sink import LocalSink
+
+    exp_id, run_id = LocalSink(uri, client).create_run(**saved["create"])
+    tracking.write_run_file(run_dir, run_id, exp_id, uri)
+    return client.get_run(run_id)
+
+
+def _send_first_records(client: Any, run_id: str, saved: dict[str, Any]) -> int:
+    """The params and first artifacts (config.yaml, environment/, .hydra/) of a creation
+    record that the run lacks; how many were sent."""
+    from mlflow.entities import Param
+
+    n = 0
+    have = client.get_run(run_id).data.params
+    new = [Param(str(k), str(v)) for k, v in (saved.get("params") or {}).items()
+           if str(k) not in have]
+    if new:
+        client.log_batch(run_id, params=new)
+        n += 1
+    present = {a.path for a in client.list_artifacts(run_id)}
+    for local, artifact_path in saved.get("artifacts") or []:
+        where = artifact_path or Path(local).name
+        if where in present:
+            continue
+        if Path(local).is_dir():
+            client.log_artifacts(run_id, local, artifact_path)
+        elif Path(local).is_file():
+            client.log_artifact(run_id, local, artifact_path)
+        else:
+            continue
+        n += 1
+    return n
+
+
 def _classify(path: Path) -> str:
     if not path.exists():
         raise RecoveryError(f"no such folder: {path}")
@@ -161,8 +218,15 @@ def recover_run(run_dir: str | Path, uri: str | None = None, status: str = "FAIL
     uri = _uri_for(run_dir, uri)
     tracking.check_store(uri)
     client = tracking.open_client(uri)
-    run = find_run(run_dir, uri)
+    saved = _create_record(run_dir)
+    try:
+        run = find_run(run_dir, uri)
+    except RecoveryError:
+        if saved is None:
+            raise
+        run = _create_run(run_dir, uri, client, saved)
     run_id = run.info.run_id
+    n_first = _send_first_records(client, run_id, saved) if saved is not None else 0
     rows = read_jsonl(run_dir / "metrics.jsonl")
     have: dict[str, set] = {}
     pending = []
@@ -216,7 +280,8 @@ def recover_run(run_dir: str | Path, uri: str | None = None, status: str = "FAIL
         client.set_terminated(run_id, final)
     if journal.is_file():
         journal.rename(journal.with_name(journal.name + ".done"))
-    out = {"run_id": run_id, "uploaded": len(pending), "records": n_records, "status": final}
+    out = {"run_id": run_id, "uploaded": len(pending), "records": n_records + n_first,
+           "status": final}
     if missing:
         out["missing_artifacts"] = missing
     return out

@@ -10,7 +10,7 @@ import sys
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
-from rodexp import tracking
+from rodexp import recovery, tracking
 from rodexp.tracking import spawn
 from rodexp.tracking.sink import ProcessSink, RemoteError, describe, rebuild
 
@@ -98,9 +98,65 @@ def test_a_run_the_store_refuses_is_reported_and_the_job_keeps_its_record(output
     steps = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert len([r for r in steps if "T3" in r and "step" in r]) == 12  # the job ran
     assert (run_dir / "config.yaml").is_file() and not (run_dir / tracking.RUN_FILE).exists()
+    assert f"rodexp --recover {run_dir}" in helper.stderr
     here = _job(outputs, "0", *QUICK)  # in the job's process: refused before the task
     assert here.returncode == 2 and "[rodexp] tracking error:" in here.stderr
-    assert client.search_runs([client.get_experiment_by_name("deform").experiment_id]) == []
+    exp_id = client.get_experiment_by_name("deform").experiment_id
+    assert client.search_runs([exp_id]) == []
+    client.restore_experiment(exp_id)  # the store takes runs again: --recover creates it
+    result = recovery.recover(run_dir)
+    run = client.get_run(result["run_id"])
+    assert run.info.status == "FINISHED" and run.data.params["task.servo.max_steps"] == "12"
+    assert len(client.get_metric_history(run.info.run_id, "T3")) == 12
+    assert "config.yaml" in {a.path for a in client.list_artifacts(run.info.run_id)}
+
+
+class _Silent:
+    """A helper that never answers (hung): pipes like the real one's."""
+
+    @staticmethod
+    def popen():
+        return subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+
+
+def test_a_job_killed_before_its_run_exists_is_recovered(outputs, tmp_path):
+    sink = ProcessSink(_Silent.popen())
+    tr = tracking.start_run(_cfg(outputs), tmp_path / "run", None, sink=sink)
+    for k in range(7):
+        tr.log_metrics({"T3": 1.0 / (k + 1)}, step=k + 1)
+    tr.log_metrics({"steps": 7.0})
+    tr._uploader.stop()  # the process dies (SIGKILL): no terminate, no pending file
+    sink.close(wait_s=0)  # and with it the helper's pipes (nothing is sent from here)
+    assert not (tr.run_dir / tracking.RUN_FILE).exists()
+    assert (tr.run_dir / tracking.CREATE_FILE).is_file()
+    result = recovery.recover(tr.run_dir)
+    client = MlflowClient(tracking.tracking_uri(outputs))
+    run = client.get_run(result["run_id"])
+    assert run.info.status == "FAILED" and run.data.tags["rodexp.recovered"] == "true"
+    assert run.data.tags["rodexp.run_dir"] == str(tr.run_dir) and run.data.params["seed"] == "0"
+    assert sorted(m.step for m in client.get_metric_history(run.info.run_id, "T3")) == \
+        list(range(1, 8))
+    assert {"config.yaml", "environment"} <= {a.path for a in
+                                              client.list_artifacts(run.info.run_id)}
+    assert recovery.recover(tr.run_dir)["uploaded"] == 0  # once only
+
+
+def test_a_hung_helper_does_not_hold_up_an_interrupted_job(outputs, tmp_path):
+    import time
+
+    sink = ProcessSink(_Silent.popen())
+    tr = tracking.start_run(_cfg(outputs), tmp_path / "run", None, sink=sink)
+    tr.log_metrics({"T3": 0.5}, step=1)
+    t0 = time.monotonic()
+    assert tr.terminate("KILLED") is False
+    assert time.monotonic() - t0 < 5  # 1 s for MLflow, 0.5 s for the helper, then it is killed
+    assert sink.proc.wait(timeout=10) != 0
+    pending = [json.loads(x) for x in (tr.run_dir / tracking.PENDING_FILE).read_text()
+               .splitlines()]
+    assert pending[-1] == {"run_id": None, "op": "terminate", "status": "KILLED"}
+    result = recovery.recover(tr.run_dir)
+    assert result["status"] == "KILLED" and result["uploaded"] == 1
 
 
 def test_the_mode_is_checked_and_names_the_allowed_values(outputs):

@@ -59,12 +59,15 @@ the final status; the metrics are in ``metrics.jsonl``) and the command says so:
 At the start, :func:`check_store` fails within a few seconds, with a message that names the
 URI, when the store cannot be used: an HTTP server that does not answer (``/health``), a
 SQLite database or folder that cannot be written, a file that is not a database.
-With the helper process, the run itself is created a few seconds later, while the task runs:
-a store that refuses it then (an experiment of that name that was deleted, say) is reported
-when the job ends (``[rodexp] tracking error: ...``, exit status 2), and the job's record
-stays in its run folder; a job interrupted before the helper created its run (the first 2-3
-s) leaves no run in MLflow, as an interrupt during MLflow's import always did. If the helper
-ends (killed, crashed), the job's own process sends the rest, with a warning.
+With the helper process, the run itself is created a few seconds later, while the task runs
+(how, is written to ``<run dir>/mlflow_create.json`` first). A store that refuses it then
+(an experiment of that name that was deleted, say) is reported when the job ends (``[rodexp]
+tracking error: ...``, exit status 2); a store that does not answer then is waited for like
+any other record. Either way, and for a job killed or interrupted before its run existed
+(its first 2-3 s), the record stays in the run folder and ``rodexp --recover RUN_DIR``
+creates the run and sends it. If the helper ends (killed, crashed), the job's own process
+sends the rest, with a warning; a helper that hangs is stopped once ``terminate``'s budget is
+spent (what it had not answered is listed as not sent).
 
 A run that raises is marked FAILED with its traceback as an artifact, and keeps what it
 logged; an interrupted run (SIGINT, SIGTERM) is marked KILLED. A run that logs nothing for a
@@ -107,8 +110,10 @@ _WHERE = {
     "failure_artifact": "run",
     "run_name": "run",
     "start_run": "run",
+    "write_run_file": "run",
     "CHECK_TIMEOUT_S": "store",
     "CONFIG_ERROR_FILE": "store",
+    "CREATE_FILE": "store",
     "HTTP_DEFAULTS": "store",
     "PARENT_FILE": "store",
     "PENDING_FILE": "store",
@@ -144,17 +149,7 @@ _WHERE = {
 }
 
 
-__all__ = [
-    "CHECK_TIMEOUT_S", "CONFIG_ERROR_FILE", "FINAL_FLUSH_S", "HTTP_DEFAULTS", "INTERRUPT_FLUSH_S",
-    "LAST_SWEEP", "MAX_BACKOFF_S", "MAX_BATCH_METRICS", "MAX_PARAM_KEY", "MAX_PARAM_VALUE",
-    "OPEN_PARENTS", "PARENT_FILE", "PENDING_FILE", "RUN_FILE", "RunContext", "SweepCallback",
-    "TAG_JOB", "TAG_KIND", "TAG_OVERRIDES", "TAG_SWEEP", "TAG_SWEEP_ID", "TAG_TASK", "Tracker",
-    "TrackingStoreError", "Uploader", "_close_parent_if_open", "_where_main_thread_is",
-    "announce_if_new", "bound_http_retries", "check_store", "close_open_parents",
-    "count_config_errors", "experiment_name", "failure_artifact", "flatten",
-    "get_or_create_experiment", "open_client", "output_root", "params_from_config", "read_parent",
-    "retry", "run_name", "sqlite_path", "start_run", "tracking_uri", "ui_address",
-]
+__all__ = sorted(_WHERE)
 
 
 def __getattr__(name: str) -> Any:

@@ -16,6 +16,7 @@ from typing import Any
 from rodexp.data import json_default
 from rodexp.tracking.params import MAX_PARAM_KEY, MAX_PARAM_VALUE, params_from_config
 from rodexp.tracking.store import (
+    CREATE_FILE,
     PENDING_FILE,
     RUN_FILE,
     TAG_JOB,
@@ -97,6 +98,7 @@ class Tracker:
         self._jsonl = open(self.run_dir / "metrics.jsonl", "a", buffering=1)  # noqa: SIM115
         self._announce_lock = threading.Lock()
         self._announce = False  # print the run's line once it exists (announce())
+        self._announced = False
         self._uploader = Uploader(self.client, uri, run_id, flush_every_s, flush_every_n,
                                   on_created=self._created, name=self.run_dir.name[-16:])
         if create is not None:
@@ -142,7 +144,8 @@ class Tracker:
                 self._print_run_line(run_id)
 
     def announce(self) -> None:
-        """Print ``[rodexp] MLflow run <id> ...`` now if the run exists, else once it does."""
+        """Print ``[rodexp] MLflow run <id> ...`` now if the run exists, else once it does
+        (once either way)."""
         with self._announce_lock:
             self._announce = True
             run_id = self._uploader.run_id
@@ -150,6 +153,10 @@ class Tracker:
                 self._print_run_line(run_id)
 
     def _print_run_line(self, run_id: str) -> None:
+        """Under ``_announce_lock``."""
+        if self._announced:
+            return
+        self._announced = True
         print(f"[rodexp] MLflow run {run_id} (experiment {self.name!r}) at {self.uri}",
               flush=True)
 
@@ -263,7 +270,8 @@ class Tracker:
     # -- progress ------------------------------------------------------------------------
     def _progress(self, every: float) -> None:
         last_seen = -1
-        while not self._done.wait(every) and not self._uploader.stopped:
+        up = self._uploader
+        while not self._done.wait(every) and (not up.stopped or up.create_error):
             elapsed = time.monotonic() - self._t0
             label = f"[rodexp] {self.name or 'run'}: {elapsed:.0f} s"
             where = _where_main_thread_is()
@@ -325,13 +333,14 @@ class Tracker:
         self.client.close()
         if not left:
             return True
-        if up.run_id is None:
-            why = up.create_error or "no answer in time"
-            print(f"[rodexp] warning: MLflow at {self.uri} did not create this job's run "
-                  f"({why}); its record is in {self.run_dir} only (metrics.jsonl, "
-                  "config.yaml, the artifacts)", file=sys.stderr, flush=True)
-            return False
         self._write_pending(left, status)
+        if up.run_id is None:
+            why = up.create_error or up.last_error or "no answer in time"
+            print(f"[rodexp] warning: MLflow at {self.uri} did not create this job's run "
+                  f"({why}); its record is kept in {self.run_dir}: `rodexp --recover "
+                  f"{self.run_dir}` creates the run once the store takes it", file=sys.stderr,
+                  flush=True)
+            return False
         n_metrics = sum(r[0] == "metric" for r in left)
         print(f"[rodexp] warning: MLflow at {self.uri} did not receive {n_metrics} metric "
               f"value(s) and {len(left) - n_metrics} other record(s) of run {self.run_id} "
@@ -430,16 +439,21 @@ def start_run(cfg: Any, run_dir: Path, hydra_cfg: Any | None, sink: Any = None) 
         exp_id, run_id = sink.create_run(**create)
         write_run_file(run_dir, run_id, exp_id, uri)
         tracker = Tracker(uri, run_id, run_dir, experiment_id=exp_id, name=exp_name, sink=sink)
-    else:
+    cfg_path = run_dir / "config.yaml"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cfg_path.write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    hydra_dir = run_dir / ".hydra"
+    artifacts = [(str(cfg_path.resolve()), None), (str(env_dir.resolve()), "environment")]
+    if hydra_dir.is_dir():
+        artifacts.append((str(hydra_dir.resolve()), ".hydra"))
+    if not isinstance(sink, LocalSink):  # created later: what --recover needs to create it
+        (run_dir / CREATE_FILE).write_text(json.dumps(
+            {"tracking_uri": uri, "create": create, "params": params,
+             "artifacts": artifacts}, indent=2, default=str))
         tracker = Tracker(uri, None, run_dir, name=exp_name, sink=sink, create=create)
     tracker.log_params(params)
-    cfg_path = run_dir / "config.yaml"
-    cfg_path.write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    tracker.log_artifact(cfg_path)
-    tracker.log_artifact(env_dir, "environment")
-    hydra_dir = run_dir / ".hydra"
-    if hydra_dir.is_dir():
-        tracker.log_artifact(hydra_dir, ".hydra")
+    for local, artifact_path in artifacts:
+        tracker.log_artifact(local, artifact_path)
     return tracker
 
 

@@ -22,6 +22,7 @@ Which one a job uses: :mod:`rodexp.tracking.spawn` (``RODEXP_MLFLOW_PROCESS``).
 
 from __future__ import annotations
 
+import os
 import pickle
 import subprocess
 import sys
@@ -62,13 +63,13 @@ class LocalSink:
         try:
             exp_id = get_or_create_experiment(client, experiment, Path(root), uri)
         except Exception as exc:  # noqa: BLE001 - a store that answered the check fails here
-            raise TrackingStoreError(f"MLflow tracking store {uri}: cannot open experiment "
-                                     f"{experiment!r}: {_first_line(exc)}") from None
+            raise _store_error(f"MLflow tracking store {uri}: cannot open experiment "
+                               f"{experiment!r}: {_first_line(exc)}", exc) from None
         try:
             run = retry(client.create_run, exp_id, run_name=run_name, tags=tags)
         except Exception as exc:  # noqa: BLE001
-            raise TrackingStoreError(f"MLflow tracking store {uri}: cannot create a run: "
-                                     f"{_first_line(exc)}") from None
+            raise _store_error(f"MLflow tracking store {uri}: cannot create a run: "
+                               f"{_first_line(exc)}", exc) from None
         return exp_id, run.info.run_id
 
     def log_batch(self, run_id: str, metrics=(), params=(), tags=()) -> None:
@@ -92,6 +93,16 @@ class LocalSink:
         pass
 
 
+def _store_error(message: str, cause: BaseException) -> TrackingStoreError:
+    """TrackingStoreError with the cause's MLflow ``error_code`` (the uploader tells a refusal,
+    which it gives up on, from a store that is away, which it waits for)."""
+    err = TrackingStoreError(message)
+    code = getattr(cause, "error_code", None)
+    if code is not None:
+        err.error_code = str(code)
+    return err
+
+
 def _first_line(exc: BaseException) -> str:
     text = str(exc)
     return f"{type(exc).__name__}: {text.splitlines()[0] if text else ''}"
@@ -106,23 +117,30 @@ class RemoteError(Exception):
             self.error_code = error_code
 
 
-#: error types the helper sends back as themselves (the uploader classifies by type)
-_AS_THEMSELVES = {t.__name__: t for t in (FileNotFoundError, IsADirectoryError, TypeError,
-                                            ValueError, TrackingStoreError)}
+#: error types the helper sends back as themselves, subclasses as these (the uploader
+#: classifies errors by these types and by MLflow's error code)
+_KINDS = (TrackingStoreError, FileNotFoundError, IsADirectoryError, TypeError, ValueError)
+_AS_THEMSELVES = {t.__name__: t for t in _KINDS}
 
 
 def describe(exc: BaseException) -> tuple[str, str, str | None]:
-    """What the helper sends back of an error: (type name, message, MLflow error code)."""
+    """What the helper sends back of an error: (type name, message, MLflow error code); the
+    type is the first of :data:`_KINDS` it is an instance of, else its own name."""
     code = getattr(exc, "error_code", None)
-    return type(exc).__name__, str(exc), None if code is None else str(code)
+    kind = next((t.__name__ for t in _KINDS if isinstance(exc, t)), type(exc).__name__)
+    message = str(exc) if kind == type(exc).__name__ else f"{type(exc).__name__}: {exc}"
+    return kind, message, None if code is None else str(code)
 
 
 def rebuild(desc: tuple[str, str, str | None]) -> Exception:
     """The exception of :func:`describe`'s answer, for this process."""
     name, message, code = desc
     cls = _AS_THEMSELVES.get(name)
-    if cls is not None and code is None:
-        return cls(message)
+    if cls is not None:
+        exc = cls(message)
+        if code is not None:
+            exc.error_code = code
+        return exc
     return RemoteError(f"{name}: {message}" if message else name, code)
 
 
@@ -136,6 +154,8 @@ class ProcessSink:
         self._lock = threading.Lock()
         self._local: LocalSink | None = None
         self._bound = False  # the helper was told the store (at the first call)
+        self._closing = False
+        self._setting: tuple[dict[str, str], str] = ({}, "")  # environment, folder at bind
         self.ended = ""  # why the helper is no longer used ("" while it is)
 
     @classmethod
@@ -155,8 +175,11 @@ class ProcessSink:
         return self._local is not None
 
     def bind(self, uri: str) -> None:
-        """Use the store ``uri``; the helper is told with the first call (no wait here)."""
+        """Use the store ``uri``; the helper is told with the first call (no wait here),
+        with this process's environment and folder as they are now (a job's
+        ``hydra.job.env_set``, a relative store path)."""
         self.uri = uri
+        self._setting = (dict(os.environ), os.getcwd())
 
     def _ask(self, name: str, *args: Any, **kwargs: Any) -> tuple[bool, Any]:
         pickle.dump((name, args, kwargs), self.proc.stdin)
@@ -167,18 +190,20 @@ class ProcessSink:
         with self._lock:
             if self._local is None:
                 try:
+                    answer = None
                     if not self._bound:
-                        ok, value = self._ask("bind", self.uri)
-                        if not ok:
-                            raise rebuild(value)
-                        self._bound = True
-                    ok, value = self._ask(name, *args, **kwargs)
+                        ok, answer = self._ask("bind", self.uri, *self._setting)
+                        self._bound = ok
+                    if answer is None:
+                        ok, answer = self._ask(name, *args, **kwargs)
                 except (OSError, EOFError, pickle.UnpicklingError) as exc:
+                    if self._closing:  # stopped by close(): the job no longer waits for it
+                        raise ConnectionError("the MLflow helper process was stopped") from None
                     self._fall_back(exc)
                 else:
                     if ok:
-                        return value
-                    raise rebuild(value)
+                        return answer
+                    raise rebuild(answer)
             return getattr(self._local, name)(*args, **kwargs)
 
     def _fall_back(self, exc: BaseException) -> None:
@@ -205,17 +230,27 @@ class ProcessSink:
     def set_terminated(self, run_id: str, status: str) -> None:
         self._call("set_terminated", run_id, status)
 
-    def close(self) -> None:
+    def close(self, wait_s: float = 0.5) -> None:
         """End the helper (every call it answered is in the store); idempotent. It exits
         at once when its input closes; a thread reaps it (killed after ``CLOSE_WAIT_S``).
         A helper that was never used (a config error) is killed at once: it has nothing to
-        send, and would otherwise finish importing MLflow first."""
-        with self._lock:
+        send, and would otherwise finish importing MLflow first; so is one still busy with a
+        call after ``wait_s`` (the call is given up: the uploader lists it as not sent).
+        A call the helper had done but not yet answered is then in the store all the same (a
+        run created in that instant stays RUNNING; ``rodexp --recover`` creates another)."""
+        self._closing = True
+        if not self._lock.acquire(timeout=wait_s):
+            # a call in hand that the job no longer waits for (terminate's budget is spent)
+            self.proc.kill()
+            self._lock.acquire()
+        try:
             if not self.ended:
                 self.ended = "closed"
             if not self._bound and self.proc.poll() is None:
                 self.proc.kill()
             self._stop_helper()
+        finally:
+            self._lock.release()
 
     def _stop_helper(self) -> None:
         proc = self.proc

@@ -7,7 +7,8 @@ job's own start.
 ``RODEXP_MLFLOW_PROCESS`` = ``auto`` (default: the helper for a command that runs one job,
 when MLflow is not imported yet), ``1`` (the helper whenever the command runs one job), ``0``
 (never). A command with a flag (``-m``/``--multirun``, ``--cfg``, ``--help``, ``--recover``,
-...) starts none: a sweep's jobs share their worker's imports.
+...), a ``hydra.mode=`` override or ``list`` starts none: a sweep's jobs share their
+worker's imports.
 """
 
 from __future__ import annotations
@@ -37,10 +38,11 @@ def mode() -> str:
 def wanted(argv: list[str]) -> bool:
     """Whether the command with ``argv`` gets the helper (module docstring). ValueError for
     a bad ``RODEXP_MLFLOW_PROCESS``."""
-    m = mode()
-    if m == "0" or any(a.startswith("-") for a in argv):
+    if argv[:1] == ["list"] or any(a.startswith("-") or a.lstrip("+~").startswith(
+            "hydra.mode=") for a in argv):
         return False
-    return m == "1" or "mlflow" not in sys.modules
+    m = mode()
+    return m == "1" or (m == "auto" and "mlflow" not in sys.modules)
 
 
 def uses_sql(uri: str | None) -> bool:

@@ -19,6 +19,8 @@ from rodexp.interfaces import RodexpError
 PARENT_FILE = "mlflow_parent.json"
 RUN_FILE = "mlflow_run.json"  # run id, experiment id and tracking URI of a run folder's run
 PENDING_FILE = "mlflow_pending.jsonl"  # what MLflow did not receive (rodexp --recover sends it)
+#: how to create a run that the MLflow helper process creates later (rodexp --recover reads it)
+CREATE_FILE = "mlflow_create.json"
 CONFIG_ERROR_FILE = "config_error.txt"  # a sweep job that stopped at a config error
 TAG_SWEEP = "rodexp.sweep_dir"
 TAG_JOB = "rodexp.job_num"

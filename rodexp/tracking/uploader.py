@@ -25,6 +25,11 @@ _PERMANENT_CODES = {"INVALID_PARAMETER_VALUE", "RESOURCE_DOES_NOT_EXIST",
 
 
 
+def _line(exc: BaseException) -> str:
+    """The first line of an error's message (its repr when it has none)."""
+    return (str(exc).splitlines() or [repr(exc)])[0]
+
+
 def _permanent(exc: BaseException) -> bool:
     """True when the store refused the record itself (retrying cannot help)."""
     if isinstance(exc, (FileNotFoundError, IsADirectoryError, TypeError, ValueError)) and \
@@ -172,8 +177,8 @@ class Uploader:
                 retry(c.log_artifact, self.run_id, str(local), artifact_path)
         elif kind == "terminate":
             retry(c.set_terminated, self.run_id, batch[0][1])
-        elif kind == "create":
-            exp_id, run_id = retry(c.create_run, **batch[0][1])
+        elif kind == "create":  # the sink's create_run retries a busy database itself
+            exp_id, run_id = c.create_run(**batch[0][1])
             self.run_id = run_id
             if self.on_created is not None:
                 self.on_created(exp_id, run_id)
@@ -191,14 +196,26 @@ class Uploader:
             try:
                 self._send(batch)
             except Exception as exc:  # noqa: BLE001 - classified below
-                if batch[0][0] == "create":  # no run: nothing else can be sent
-                    self.create_error = str(exc).splitlines()[0] if str(exc) else repr(exc)
+                if batch[0][0] == "create" and _permanent(exc):
+                    # refused: no run, so nothing else can be sent (Tracker.terminate keeps
+                    # the records for rodexp --recover, which creates the run)
+                    self.create_error = _line(exc)
                     with self._cv:
                         self._inflight = []
                         self._queue.appendleft(batch[0])
                         self._stop = True
                     self.created.set()
                     return True
+                if batch[0][0] == "create":  # the store is away: wait for it, never drop
+                    self._put_back(batch)
+                    if self.down_since is None:
+                        self.down_since = time.monotonic()
+                        print(f"[rodexp] warning: the MLflow store {self.uri} does not create "
+                              f"the run yet ({type(exc).__name__}: {_line(exc)[:200]}); the job "
+                              "goes on, its records are kept in the run folder and sent when "
+                              "the store is back", file=sys.stderr, flush=True)
+                    self.last_error = f"{type(exc).__name__}: {_line(exc)[:300]}"
+                    return False
                 self._failures += 1
                 reachable = None
                 if not _permanent(exc) and self._failures >= 5:

@@ -4,7 +4,8 @@
 
 It imports MLflow's client (``--sql``: and its SQL store) at once, then answers calls from
 its standard input, one at a time, in order: each is a pickled ``(name, args, kwargs)`` of
-:class:`~rodexp.tracking.sink.LocalSink` (``bind`` names the store and opens it), each
+:class:`~rodexp.tracking.sink.LocalSink` (``bind`` names the store, takes the job's
+environment and folder of that moment, and opens the store), each
 answer a pickled ``(True, value)`` or ``(False, (type, message, error code))``. It ends when
 its input closes (the job ended, also by SIGKILL) or at ``close``. Its own output and
 MLflow's go to standard error; Ctrl-C at the terminal reaches the job, not the helper
@@ -48,8 +49,14 @@ def main(argv: list[str]) -> int:
         if name == "close":
             _end()
         try:
-            if name == "bind":
-                sink = LocalSink(args[0])
+            if name == "bind":  # the store, and the job's environment and folder now
+                uri, env, cwd = args
+                if env:
+                    os.environ.clear()
+                    os.environ.update(env)
+                if cwd:
+                    os.chdir(cwd)
+                sink = LocalSink(uri)
                 sink.client  # noqa: B018 - open the store now, before the first record
                 value = None
             elif sink is None:
