@@ -154,8 +154,12 @@ def test_a_hung_helper_does_not_hold_up_an_interrupted_job(outputs, tmp_path):
     assert sink.proc.wait(timeout=10) != 0
     pending = [json.loads(x) for x in (tr.run_dir / tracking.PENDING_FILE).read_text()
                .splitlines()]
-    assert pending[-1] == {"run_id": None, "op": "terminate", "status": "KILLED"}
+    assert {"run_id": None, "op": "terminate", "status": "KILLED"} in pending
+    client = MlflowClient(tracking.tracking_uri(outputs))
+    exp = client.get_experiment_by_name("unit")
+    before = client.search_runs([exp.experiment_id]) if exp is not None else []
     result = recovery.recover(tr.run_dir)
+    assert result["run_id"] not in {r.info.run_id for r in before}  # created only now
     assert result["status"] == "KILLED" and result["uploaded"] == 1
 
 

@@ -311,7 +311,10 @@ class Tracker:
         if not self._jsonl.closed:
             self._jsonl.close()
         up = self._uploader
-        up.put([("terminate", status)], urgent=True)
+        # KILLED (Ctrl-C, SIGTERM: about 1 s to send): the status first, so that the run is
+        # not left RUNNING when the rest does not make it (also a run the helper is still
+        # creating); what is left then goes to the pending file
+        up.put([("terminate", status)], urgent=True, first=status == "KILLED")
         t0 = time.monotonic()
         told = False
         try:
@@ -330,12 +333,17 @@ class Tracker:
         except KeyboardInterrupt:
             pass
         left = up.stop()
-        self.client.close()
+        # a helper still creating the run is stopped at once (no run half made after the
+        # job gave up on it: rodexp --recover creates it); one with a call in hand about
+        # the run gets 0.5 s more
+        self.client.close(wait_s=0.5 if up.run_id is not None else 0.0)
         if not left:
             return True
         self._write_pending(left, status)
         if up.run_id is None:
-            why = up.create_error or up.last_error or "no answer in time"
+            why = up.create_error or ("interrupted before the store had created it"
+                                      if status == "KILLED" else up.last_error
+                                      or "no answer in time")
             print(f"[rodexp] warning: MLflow at {self.uri} did not create this job's run "
                   f"({why}); its record is kept in {self.run_dir}: `rodexp --recover "
                   f"{self.run_dir}` creates the run once the store takes it", file=sys.stderr,

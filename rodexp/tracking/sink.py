@@ -89,7 +89,7 @@ class LocalSink:
     def set_terminated(self, run_id: str, status: str) -> None:
         self.client.set_terminated(run_id, status)
 
-    def close(self) -> None:
+    def close(self, wait_s: float = 0.0) -> None:  # noqa: ARG002 - as ProcessSink.close
         pass
 
 

@@ -79,12 +79,16 @@ class Uploader:
         self._thread.start()
 
     # -- the caller's side (never blocks on the network) ----------------------------------
-    def put(self, records: list, urgent: bool = False) -> None:
+    def put(self, records: list, urgent: bool = False, first: bool = False) -> None:
+        """Queue ``records`` (``first``: ahead of the queued ones, behind a call in hand)."""
         if not records:
             return
         with self._cv:
             was_empty = not self._queue
-            self._queue.extend(records)
+            if first:
+                self._queue.extendleft(reversed(records))
+            else:
+                self._queue.extend(records)
             self._n_metrics += sum(r[0] == "metric" for r in records)
             if urgent or self._n_metrics >= self.flush_every_n or any(
                     r[0] != "metric" for r in records):
@@ -208,7 +212,7 @@ class Uploader:
                     return True
                 if batch[0][0] == "create":  # the store is away: wait for it, never drop
                     self._put_back(batch)
-                    if self.down_since is None:
+                    if self.down_since is None and not self._stop:
                         self.down_since = time.monotonic()
                         print(f"[rodexp] warning: the MLflow store {self.uri} does not create "
                               f"the run yet ({type(exc).__name__}: {_line(exc)[:200]}); the job "
