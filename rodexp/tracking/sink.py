@@ -16,6 +16,9 @@ path, the run's creation and its final status. A *sink* takes them:
   once MLflow has it, retries, backoff, the pending file) are the same as in-process.
   If the helper ends (killed, crashed), the sink says so once on stderr and goes on with a
   :class:`LocalSink` in this process: nothing is lost, it only costs MLflow's import here.
+  (The call in hand is made again: if the helper had done it but not answered, a batch of
+  metrics may arrive twice, or a second run be created; only a helper killed in that
+  instant does this.)
 
 Which one a job uses: :mod:`rodexp.tracking.spawn` (``RODEXP_MLFLOW_PROCESS``).
 """
