@@ -92,12 +92,20 @@ def _uri_for(run_dir: Path, uri: str | None) -> str:
     current default (``MLFLOW_TRACKING_URI`` or ``outputs/mlflow.db``)."""
     if uri:
         return uri
-    recorded = _run_file(run_dir).get("tracking_uri")
+    recorded = _run_file(run_dir).get("tracking_uri") or _created_in(run_dir)
     if recorded:
         path = tracking.sqlite_path(recorded)
         if path is None or Path(path).is_file():
             return str(recorded)
     return tracking.tracking_uri()
+
+
+def _created_in(run_dir: Path) -> str | None:
+    """The store named by a run folder's creation record (``mlflow_create.json``), if any."""
+    try:
+        return json.loads((run_dir / tracking.CREATE_FILE).read_text()).get("tracking_uri")
+    except (OSError, json.JSONDecodeError, AttributeError):
+        return None
 
 
 def find_run(run_dir: Path, uri: str | None = None) -> Any:
@@ -155,9 +163,11 @@ def _create_run(run_dir: Path, uri: str, client: Any, saved: dict[str, Any]) -> 
     return client.get_run(run_id)
 
 
-def _send_first_records(client: Any, run_id: str, saved: dict[str, Any]) -> int:
+def _send_first_records(client: Any, run_id: str, saved: dict[str, Any],
+                        pending: set[str]) -> int:
     """The params and first artifacts (config.yaml, environment/, .hydra/) of a creation
-    record that the run lacks; how many were sent."""
+    record that the run lacks and the pending file does not list (``pending``: its artifacts'
+    local paths); how many were sent."""
     from mlflow.entities import Param
 
     n = 0
@@ -170,7 +180,7 @@ def _send_first_records(client: Any, run_id: str, saved: dict[str, Any]) -> int:
     present = {a.path for a in client.list_artifacts(run_id)}
     for local, artifact_path in saved.get("artifacts") or []:
         where = artifact_path or Path(local).name
-        if where in present:
+        if where in present or str(local) in pending:
             continue
         if Path(local).is_dir():
             client.log_artifacts(run_id, local, artifact_path)
@@ -226,7 +236,9 @@ def recover_run(run_dir: str | Path, uri: str | None = None, status: str = "FAIL
             raise
         run = _create_run(run_dir, uri, client, saved)
     run_id = run.info.run_id
-    n_first = _send_first_records(client, run_id, saved) if saved is not None else 0
+    journal = run_dir / tracking.PENDING_FILE
+    listed = {str(r.get("local")) for r in read_jsonl(journal) if r.get("op") == "artifact"}
+    n_first = _send_first_records(client, run_id, saved, listed) if saved is not None else 0
     rows = read_jsonl(run_dir / "metrics.jsonl")
     have: dict[str, set] = {}
     pending = []
@@ -245,7 +257,6 @@ def recover_run(run_dir: str | Path, uri: str | None = None, status: str = "FAIL
     if pending:  # MLflow's log_batch sends them in batches within its limits
         client.log_batch(run_id, metrics=pending)
     # the records the run could not send (tracking.Tracker.terminate wrote them)
-    journal = run_dir / tracking.PENDING_FILE
     recorded_status, n_records, missing = None, 0, []
     for rec in read_jsonl(journal):
         op = rec.get("op")

@@ -142,7 +142,7 @@ def test_a_job_killed_before_its_run_exists_is_recovered(outputs, tmp_path):
     assert recovery.recover(tr.run_dir)["uploaded"] == 0  # once only
 
 
-def test_a_hung_helper_does_not_hold_up_an_interrupted_job(outputs, tmp_path):
+def test_a_hung_helper_does_not_hold_up_an_interrupted_job(outputs, tmp_path, monkeypatch):
     import time
 
     sink = ProcessSink(_Silent.popen())
@@ -158,7 +158,11 @@ def test_a_hung_helper_does_not_hold_up_an_interrupted_job(outputs, tmp_path):
     client = MlflowClient(tracking.tracking_uri(outputs))
     exp = client.get_experiment_by_name("unit")
     before = client.search_runs([exp.experiment_id]) if exp is not None else []
+    elsewhere = tmp_path / "elsewhere"  # --recover from another folder: the job's own store
+    monkeypatch.setenv("RODEXP_OUTPUT_DIR", str(elsewhere))
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "sqlite:///" + str(elsewhere / "mlflow.db"))
     result = recovery.recover(tr.run_dir)
+    assert client.get_run(result["run_id"]).info.status == "KILLED"
     assert result["run_id"] not in {r.info.run_id for r in before}  # created only now
     assert result["status"] == "KILLED" and result["uploaded"] == 1
 
@@ -206,3 +210,48 @@ def test_an_unused_helper_is_stopped_at_once_and_a_used_one_ends_by_itself(outpu
     tr = tracking.start_run(_cfg(outputs), tmp_path / "run", None, sink=used)
     assert tr.terminate("FINISHED") is True
     assert used.proc.wait(timeout=30) == 0  # its input closed: it ended on its own
+
+
+class _FlakyCreate:
+    """A sink whose first create_run fails as a store that is away; it records the calls."""
+
+    def __init__(self):
+        self.calls = []
+
+    def create_run(self, **kwargs):
+        self.calls.append(("create",))
+        if len(self.calls) == 1:
+            raise ConnectionError("connection refused")
+        return "1", "run-1"
+
+    def log_batch(self, run_id, metrics=(), params=(), tags=()):
+        self.calls.append(("batch", run_id))
+
+    def set_terminated(self, run_id, status):
+        self.calls.append(("terminate", run_id, status))
+
+    def close(self, wait_s=0.0):
+        pass
+
+
+def test_a_killed_status_goes_first_but_never_before_the_run_exists():
+    import time
+
+    from rodexp.tracking.uploader import Uploader
+
+    sink = _FlakyCreate()
+    up = Uploader(sink, "test:", None, 60.0, 500)
+    up.put([("create", {})], urgent=True)
+    t0 = time.monotonic()
+    while up.down_since is None:  # the first attempt failed: create is queued again
+        assert time.monotonic() - t0 < 10
+        time.sleep(0.01)
+    up.put([("params", [("a", "1")])])
+    up.put([("terminate", "KILLED")], urgent=True, first=True)
+    up.wake()
+    while not up.idle():
+        assert time.monotonic() - t0 < 20
+        time.sleep(0.01)
+    up.stop()
+    assert sink.calls == [("create",), ("create",), ("terminate", "run-1", "KILLED"),
+                          ("batch", "run-1")]

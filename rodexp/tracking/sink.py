@@ -191,6 +191,8 @@ class ProcessSink:
 
     def _call(self, name: str, *args: Any, **kwargs: Any) -> Any:
         with self._lock:
+            if self._closing and self._local is None:
+                raise ConnectionError("the MLflow helper process was stopped")
             if self._local is None:
                 try:
                     answer = None
@@ -240,12 +242,17 @@ class ProcessSink:
         send, and would otherwise finish importing MLflow first; so is one still busy with a
         call after ``wait_s`` (the call is given up: the uploader lists it as not sent).
         A call the helper had done but not yet answered is then in the store all the same (a
-        run created in that instant stays RUNNING; ``rodexp --recover`` creates another)."""
+        run created in that instant stays RUNNING until ``rodexp --recover``, which finds it
+        by its ``rodexp.run_dir`` tag)."""
         self._closing = True
         if not self._lock.acquire(timeout=wait_s):
+            if self._local is not None:  # this process's own client is in a call: the job
+                self.ended = self.ended or "closed"  # does not wait for it (a daemon thread)
+                return
             # a call in hand that the job no longer waits for (terminate's budget is spent)
             self.proc.kill()
-            self._lock.acquire()
+            if not self._lock.acquire(timeout=CLOSE_WAIT_S):
+                return
         try:
             if not self.ended:
                 self.ended = "closed"

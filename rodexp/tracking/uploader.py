@@ -80,13 +80,16 @@ class Uploader:
 
     # -- the caller's side (never blocks on the network) ----------------------------------
     def put(self, records: list, urgent: bool = False, first: bool = False) -> None:
-        """Queue ``records`` (``first``: ahead of the queued ones, behind a call in hand)."""
+        """Queue ``records`` (``first``: ahead of the queued ones, behind a call in hand and
+        behind the run's creation)."""
         if not records:
             return
         with self._cv:
             was_empty = not self._queue
-            if first:
-                self._queue.extendleft(reversed(records))
+            if first:  # behind a create still queued (retried): nothing goes before the run
+                at = 1 if self._queue and self._queue[0][0] == "create" else 0
+                for i, rec in enumerate(records):
+                    self._queue.insert(at + i, rec)
             else:
                 self._queue.extend(records)
             self._n_metrics += sum(r[0] == "metric" for r in records)
@@ -141,7 +144,8 @@ class Uploader:
             with self._cv:  # the store did not answer: wait, but wake up for terminate
                 if not self._stop and not self._wakeup:
                     self._cv.wait(timeout=backoff)
-                self._urgent = self._wakeup = False
+                # woken (flush, terminate, wake): try again at once, not a flush period later
+                self._urgent, self._wakeup = self._wakeup, False
             backoff = min(2 * backoff, MAX_BACKOFF_S)
 
     def _take(self) -> list:
