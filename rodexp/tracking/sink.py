@@ -149,7 +149,8 @@ def rebuild(desc: tuple[str, str, str | None]) -> Exception:
 
 class ProcessSink:
     """A :class:`LocalSink` in the helper process ``python -m rodexp.tracking.worker``
-    (module docstring). :meth:`start` spawns it; :meth:`bind` names the store."""
+    (module docstring), given its ``Popen`` (:func:`rodexp.tracking.spawn.popen`;
+    :meth:`for_command` takes the command's); :meth:`bind` names the store."""
 
     def __init__(self, proc: subprocess.Popen) -> None:
         self.proc = proc
