@@ -12,7 +12,7 @@ def main() -> Any:
 
     try:
         proc = spawn.start(sys.argv[1:])
-    except OSError:
+    except (OSError, ValueError):
         proc = None  # the CLI tries again and says why
     if proc is not None:
         spawn.STARTED.append(proc)

@@ -103,9 +103,10 @@ def _uri_for(run_dir: Path, uri: str | None) -> str:
 def _created_in(run_dir: Path) -> str | None:
     """The store named by a run folder's creation record (``mlflow_create.json``), if any."""
     try:
-        return json.loads((run_dir / tracking.CREATE_FILE).read_text()).get("tracking_uri")
-    except (OSError, json.JSONDecodeError, AttributeError):
+        saved = _create_record(run_dir)
+    except (RecoveryError, OSError):  # recover_run names the problem
         return None
+    return saved.get("tracking_uri") if saved is not None else None
 
 
 def find_run(run_dir: Path, uri: str | None = None) -> Any:

@@ -447,8 +447,7 @@ def start_run(cfg: Any, run_dir: Path, hydra_cfg: Any | None, sink: Any = None) 
         exp_id, run_id = sink.create_run(**create)
         write_run_file(run_dir, run_id, exp_id, uri)
         tracker = Tracker(uri, run_id, run_dir, experiment_id=exp_id, name=exp_name, sink=sink)
-    cfg_path = run_dir / "config.yaml"
-    run_dir.mkdir(parents=True, exist_ok=True)
+    cfg_path = run_dir / "config.yaml"  # run_dir exists: environment.record made it
     cfg_path.write_text(OmegaConf.to_yaml(cfg, resolve=True))
     hydra_dir = run_dir / ".hydra"
     artifacts = [(str(cfg_path.resolve()), None), (str(env_dir.resolve()), "environment")]

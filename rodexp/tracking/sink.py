@@ -165,11 +165,10 @@ class ProcessSink:
     @classmethod
     def for_command(cls, argv: list[str]) -> ProcessSink | None:
         """The helper of the command with ``argv``: the one :mod:`rodexp.launch` started,
-        else a new one if :func:`spawn.wanted` (ValueError: a bad RODEXP_MLFLOW_PROCESS)."""
+        else a new one if :func:`spawn.wanted` (ValueError: a bad RODEXP_MLFLOW_PROCESS,
+        OSError: no process could be started)."""
         if spawn.STARTED:
             return cls(spawn.STARTED.pop())
-        if not spawn.wanted(argv):
-            return None
         proc = spawn.start(argv)
         return cls(proc) if proc is not None else None
 

@@ -53,12 +53,9 @@ def uses_sql(uri: str | None) -> bool:
 
 
 def start(argv: list[str]) -> subprocess.Popen | None:
-    """Spawn the helper (``python -m rodexp.tracking.worker``) if :func:`wanted`; None
-    otherwise (also for a bad ``RODEXP_MLFLOW_PROCESS``: the CLI reports it)."""
-    try:
-        if not wanted(argv):
-            return None
-    except ValueError:
+    """Spawn the helper (``python -m rodexp.tracking.worker``) if :func:`wanted`, else None;
+    ValueError for a bad ``RODEXP_MLFLOW_PROCESS``."""
+    if not wanted(argv):
         return None
     return popen(uses_sql(os.environ.get("MLFLOW_TRACKING_URI")))
 

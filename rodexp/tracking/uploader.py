@@ -194,6 +194,19 @@ class Uploader:
         else:  # pragma: no cover - only the kinds above are queued
             raise ValueError(f"unknown record {kind!r}")
 
+    def _away(self, batch: list, exc: BaseException, what: str, who: str) -> bool:
+        """The store did not take ``batch`` and may be back later: queue it again, say so
+        once per outage (not once the uploader is stopping); False (back off)."""
+        self._put_back(batch)
+        if self.down_since is None and not self._stop:
+            self.down_since = time.monotonic()
+            print(f"[rodexp] warning: the MLflow store {self.uri} {what} "
+                  f"({type(exc).__name__}: {_line(exc)[:200]}); the {who} goes on, its "
+                  "records are kept in the run folder and sent when the store is back",
+                  file=sys.stderr, flush=True)
+        self.last_error = f"{type(exc).__name__}: {_line(exc)[:300]}"
+        return False
+
     def _drain(self) -> bool:
         """Send until the queue is empty; False when the store stopped answering."""
         while not self._stop:
@@ -215,15 +228,7 @@ class Uploader:
                     self.created.set()
                     return True
                 if batch[0][0] == "create":  # the store is away: wait for it, never drop
-                    self._put_back(batch)
-                    if self.down_since is None and not self._stop:
-                        self.down_since = time.monotonic()
-                        print(f"[rodexp] warning: the MLflow store {self.uri} does not create "
-                              f"the run yet ({type(exc).__name__}: {_line(exc)[:200]}); the job "
-                              "goes on, its records are kept in the run folder and sent when "
-                              "the store is back", file=sys.stderr, flush=True)
-                    self.last_error = f"{type(exc).__name__}: {_line(exc)[:300]}"
-                    return False
+                    return self._away(batch, exc, "does not create the run yet", "job")
                 self._failures += 1
                 reachable = None
                 if not _permanent(exc) and self._failures >= 5:
@@ -243,15 +248,7 @@ class Uploader:
                           file=sys.stderr, flush=True)
                     self._failures = 0
                     continue
-                self._put_back(batch)
-                if self.down_since is None:
-                    self.down_since = time.monotonic()
-                    print(f"[rodexp] warning: the MLflow store {self.uri} does not answer "
-                          f"({type(exc).__name__}: {str(exc).splitlines()[0][:200]}); the "
-                          "run goes on, its records are kept in the run folder and sent when "
-                          "the store is back", file=sys.stderr, flush=True)
-                self.last_error = f"{type(exc).__name__}: {str(exc).splitlines()[0][:300]}"
-                return False
+                return self._away(batch, exc, "does not answer", "run")
             with self._cv:
                 self._inflight = []
             self.n_sent += len(batch)
