@@ -21,6 +21,7 @@ from rodexp.plugins.tasks.common import (
     FINGERPRINT_FILE,
     PACKAGED_DIR,
     FitSettings,
+    fingerprint_mismatch,
     fitted_features,
     package_fit,
     packaged_entry,
@@ -99,9 +100,44 @@ def test_the_default_fitting_shapes_are_still_the_packaged_ones():
     C = common._random_motion_library(SimpleNamespace(cfg=cfg), fit)["C"][::FINGERPRINT_EVERY]
     with np.load(folder / FINGERPRINT_FILE) as z:
         C_packaged = z["C"]
-    assert C.shape == C_packaged.shape
-    err = float(np.max(np.abs(C - C_packaged)))
-    assert err <= common.FINGERPRINT_TOL, f"the fitting shapes moved by {err:.3g}: {REFRESH}"
+    why = fingerprint_mismatch(C, C_packaged)
+    assert why is None, f"{why}: {REFRESH}"
+
+
+def _shapes(n=30, seed=0):
+    """n smooth shapes (n, 100, 2) with their ends at fixed random positions."""
+    rng = np.random.default_rng(seed)
+    s = np.linspace(0.0, 1.0, 100)[None, :, None]
+    a, b = rng.normal(size=(n, 1, 2)), rng.normal(size=(n, 1, 2))
+    bump = rng.normal(size=(n, 1, 2)) * np.sin(np.pi * s)
+    return a + (b - a) * s + 0.3 * bump
+
+
+def test_the_fingerprint_rule_takes_other_branches_and_refuses_a_changed_rod_or_motion():
+    """Shapes on other branches of the rod's equilibria (another machine's rounding) are
+    allowed, up to 1 - FINGERPRINT_MIN_SAME of them; a change of every shape (the rod), of
+    the grippers' positions (the random motion) or of the count is refused."""
+    C_fp = _shapes()
+    n = len(C_fp)
+    assert fingerprint_mismatch(C_fp.copy(), C_fp) is None
+    assert fingerprint_mismatch(C_fp + 0.5 * common.FINGERPRINT_TOL, C_fp) is None
+    # rounding on another machine: the largest allowed share of shapes on other branches
+    k = n - int(np.ceil(common.FINGERPRINT_MIN_SAME * n))
+    flipped = C_fp.copy()
+    flipped[:k, 1:-1] *= -1.0  # the middle on another branch, the ends kept
+    assert fingerprint_mismatch(flipped, C_fp) is None
+    flipped[k, 1:-1] *= -1.0  # one more: too few shapes are the same
+    assert "the rod changed" in fingerprint_mismatch(flipped, C_fp)
+    # a change of the physics moves every shape a little
+    bent = C_fp.copy()
+    bent[:, 1:-1] += 1e-6
+    assert "only 0 of its 30" in fingerprint_mismatch(bent, C_fp)
+    # a change of the random motion moves the grippers
+    moved = C_fp.copy()
+    moved[7, -1] += 1e-5
+    assert "random motion changed" in fingerprint_mismatch(moved, C_fp)
+    assert "random motion changed" in fingerprint_mismatch(np.full_like(C_fp, np.nan), C_fp)
+    assert "in the fingerprint" in fingerprint_mismatch(C_fp[:-1], C_fp)
 
 
 def test_the_first_default_job_takes_the_packaged_fit_then_the_cache(isolated):
@@ -119,7 +155,7 @@ def test_the_first_default_job_takes_the_packaged_fit_then_the_cache(isolated):
     # the planner's library, recorded here, is in the entry before it is published
     with np.load(entry / common.LIBRARY_FILE) as z, np.load(src / FINGERPRINT_FILE) as fp:
         assert len(z["C"]) == meta["n"]
-        assert np.max(np.abs(z["C"][::FINGERPRINT_EVERY] - fp["C"])) <= common.FINGERPRINT_TOL
+        assert fingerprint_mismatch(z["C"][::FINGERPRINT_EVERY], fp["C"]) is None
     f2, info2 = fitted_features(_Ctx(cfg, ctx.output_root), fit)
     assert info2["features_source"] == "cache" and info2["key"] == info1["key"]
     with np.load(src / FINGERPRINT_FILE) as z:

@@ -226,17 +226,58 @@ LIBRARY_FILE = "library.npz"
 #: every :data:`FINGERPRINT_EVERY`-th fitting shape (``C``) and the model's reconstruction RMS
 #: on them (``rms``). The key holds the configs, not the code, so a packaged fit is used only
 #: when the fitting shapes that today's code records (the planner's library, recorded anyway)
-#: match its fingerprint to :data:`FINGERPRINT_TOL`: a change to the rod or the random motion
-#: makes the job fit here instead, with a warning (and ``tests/test_packaged_features.py``
+#: match its fingerprint (:func:`fingerprint_mismatch`): a change to the rod or the random
+#: motion makes the job fit here instead, with a warning (and ``tests/test_packaged_features.py``
 #: fails, asking for a new packaged fit). ``meta.json`` also says on what platform it was fitted
 #: (:func:`fit_platform`).
 PACKAGED_DIR = Path(__file__).resolve().parent.parent / "features" / "packaged"
 FINGERPRINT_FILE = "fingerprint.npz"
 FINGERPRINT_EVERY = 100
-#: largest difference (in the shapes' units: m on the sim's direct path) between the fitting
-#: shapes recorded here and a packaged fit's fingerprint: far above the last digits another
-#: BLAS kernel changes (the rod is solved to 1e-9), far below any change of the physics
+#: largest difference (in the shapes' units: m on the sim's direct path) between a fitting
+#: shape recorded here and the same shape of a packaged fit's fingerprint for the two to be
+#: the same: far above the last digits another BLAS kernel changes (the rod is solved to
+#: 1e-9), far below any change of the physics
 FINGERPRINT_TOL = 1e-7
+#: the least fraction of a fingerprint's shapes that must be the same
+#: (:func:`fingerprint_mismatch`)
+FINGERPRINT_MIN_SAME = 0.25
+
+
+def fingerprint_mismatch(C: np.ndarray, C_fp: np.ndarray) -> str | None:
+    """Why the fitting shapes recorded here, ``C (n, N, 2)`` (every
+    :data:`FINGERPRINT_EVERY`-th), are not those of a packaged fit's fingerprint ``C_fp``;
+    None when they are. The same means:
+
+    * the same number of shapes and points;
+    * the end points of every shape (the grippers' positions: the random motion) within
+      :data:`FINGERPRINT_TOL`;
+    * at least :data:`FINGERPRINT_MIN_SAME` of the shapes within :data:`FINGERPRINT_TOL`
+      at every point (the rod: a change of its physics moves every shape).
+
+    The other shapes may differ by any amount. The random motion takes the rod through
+    snap-throughs, where its equilibrium leaves a fold for another branch, and which branch
+    the solver lands on is decided by the last digits of the BLAS kernels: on one AMD EPYC
+    (its default OpenBLAS kernels, Haswell) 3 of the default fit's 30 shapes are on other
+    branches than on the Intel Xeon the fit was packaged on (by 0.30-0.41 m, about a rod
+    length), 4 with ``OPENBLAS_CORETYPE=Nehalem``, 13 with ``Prescott`` and 17 with
+    ``Sandybridge``, the grippers' positions equal to 2e-15 in all. Requiring every shape to
+    be the same (as before) made such a machine refuse the packaged fit and spend a minute
+    fitting a DAE of its own, with results of its own."""
+    C, C_fp = np.asarray(C, dtype=float), np.asarray(C_fp, dtype=float)
+    if C.shape != C_fp.shape or C.ndim != 3 or not len(C):
+        return (f"{len(C)} fitting shapes of shape {C.shape[1:]} here, {len(C_fp)} of shape "
+                f"{C_fp.shape[1:]} in the fingerprint")
+    ends = float(np.max(np.abs(C[:, [0, -1]] - C_fp[:, [0, -1]])))
+    if not ends <= FINGERPRINT_TOL:
+        return (f"the grippers' positions in its fitting shapes and those recorded here differ "
+                f"by {ends:.3g} (at most {FINGERPRINT_TOL:g} allowed): the random motion changed")
+    moved = np.max(np.abs(C - C_fp).reshape(len(C), -1), axis=1)
+    same = int(np.sum(moved <= FINGERPRINT_TOL))  # NaN: not the same
+    if same < FINGERPRINT_MIN_SAME * len(C):
+        return (f"only {same} of its {len(C)} fingerprint shapes are those recorded here "
+                f"(within {FINGERPRINT_TOL:g}; at least {FINGERPRINT_MIN_SAME:.0%} must be; the "
+                f"others differ by up to {float(np.max(moved)):.3g}): the rod changed")
+    return None
 
 
 def fit_platform() -> str:
@@ -344,11 +385,9 @@ def _install_packaged(ctx: Any, fit: FitSettings, key: str, cache: Path, cls: ty
         return None, None
     library = _random_motion_library(ctx, fit)
     C = np.asarray(library["C"], dtype=float)[::FINGERPRINT_EVERY]
-    moved = float(np.max(np.abs(C - C_fp))) if C.shape == C_fp.shape else np.inf
-    if not moved <= FINGERPRINT_TOL:
-        refuse(f"its fitting shapes and those recorded here differ by {moved:.3g} (at most "
-               f"{FINGERPRINT_TOL:g} allowed): the rod or the random motion changed since it "
-               "was packaged (scripts/package_features packages it again)")
+    why = fingerprint_mismatch(C, C_fp)
+    if why is not None:
+        refuse(f"{why} since it was packaged (scripts/package_features packages it again)")
         return None, library
     tmp = staging_dir(cache)
     shutil.copyfile(src / meta["model_file"], tmp / meta["model_file"])
