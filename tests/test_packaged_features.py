@@ -19,6 +19,8 @@ from rodexp.plugins.tasks import artifacts, common
 from rodexp.plugins.tasks.common import (
     FINGERPRINT_EVERY,
     FINGERPRINT_FILE,
+    FINGERPRINT_HEAD,
+    FINGERPRINT_HEAD_EVERY,
     PACKAGED_DIR,
     FitSettings,
     fingerprint_mismatch,
@@ -75,8 +77,14 @@ def test_packaged_fits_are_sealed_named_by_their_key_and_reproduce_their_fingerp
         assert meta["key"] == folder.name and meta["dataset"] is None
         model = load_features(folder / meta["model_file"])
         with np.load(folder / FINGERPRINT_FILE) as z:
-            C, rms = z["C"], float(z["rms"])
+            C, rms, C_head = z["C"], float(z["rms"]), z["C_head"]
         assert C.shape[0] == -(-meta["n"] // FINGERPRINT_EVERY)
+        assert C_head.shape == (-(-min(meta["n"], FINGERPRINT_HEAD) // FINGERPRINT_HEAD_EVERY),
+                                *C.shape[1:])
+        # the fitting shapes both hold (0, 100, 200) are the same ones
+        both = FINGERPRINT_EVERY // FINGERPRINT_HEAD_EVERY
+        n_both = -(-len(C_head) // both)
+        assert fingerprint_mismatch(C_head[::both], C[:n_both]) is None
         # the inference code of today gives the reconstruction the fit was packaged with
         assert reconstruction_rms(model, C) == pytest.approx(rms, rel=1e-6), REFRESH
 
@@ -97,10 +105,13 @@ def test_the_default_fitting_shapes_are_still_the_packaged_ones():
     fit = _fit_of(cfg)
     folder = packaged_entry(common._cache_key(cfg, fit))
     assert folder is not None, REFRESH
-    C = common._random_motion_library(SimpleNamespace(cfg=cfg), fit)["C"][::FINGERPRINT_EVERY]
+    C = common._random_motion_library(SimpleNamespace(cfg=cfg), fit)["C"]
     with np.load(folder / FINGERPRINT_FILE) as z:
-        C_packaged = z["C"]
-    why = fingerprint_mismatch(C, C_packaged)
+        C_packaged, C_head = z["C"], z["C_head"]
+    why = fingerprint_mismatch(C[::FINGERPRINT_EVERY], C_packaged)
+    assert why is None, f"{why}: {REFRESH}"
+    # what a first job checks: the head of the motion
+    why = fingerprint_mismatch(C[:FINGERPRINT_HEAD:FINGERPRINT_HEAD_EVERY], C_head)
     assert why is None, f"{why}: {REFRESH}"
 
 
@@ -140,22 +151,40 @@ def test_the_fingerprint_rule_takes_other_branches_and_refuses_a_changed_rod_or_
     assert "in the fingerprint" in fingerprint_mismatch(C_fp[:-1], C_fp)
 
 
-def test_the_first_default_job_takes_the_packaged_fit_then_the_cache(isolated):
+def test_the_first_default_job_takes_the_packaged_fit_then_the_cache(isolated, monkeypatch):
     cfg = _compose()
     fit = _fit_of(cfg)
     ctx = _Ctx(cfg, isolated / "outputs")
+    recorded = []
+    record = common._random_motion_library
+
+    def counted(ctx_, fit_, n=None):
+        recorded.append(n)
+        return record(ctx_, fit_, n)
+
+    monkeypatch.setattr(common, "_random_motion_library", counted)
     f1, info1 = fitted_features(ctx, fit)
     assert info1["features_source"] == "packaged"
+    assert recorded == [FINGERPRINT_HEAD]  # only the head of the motion, for the check
     (entry,) = _entries(ctx.output_root)
     artifacts.verify(entry)  # sealed like a fit made here
     src = packaged_entry(info1["key"])
     meta = json.loads((src / "meta.json").read_text())
     assert (entry / meta["model_file"]).read_bytes() == (src / meta["model_file"]).read_bytes()
     assert not (entry / FINGERPRINT_FILE).exists()
-    # the planner's library, recorded here, is in the entry before it is published
-    with np.load(entry / common.LIBRARY_FILE) as z, np.load(src / FINGERPRINT_FILE) as fp:
-        assert len(z["C"]) == meta["n"]
-        assert fingerprint_mismatch(z["C"][::FINGERPRINT_EVERY], fp["C"]) is None
+    assert not (entry / common.LIBRARY_FILE).exists()
+    # the planner's library is recorded when a planner first needs it, in a folder of its
+    # own, sealed; then read from there
+    lib = common.shape_library(ctx, fit, f1, np.full(2, 0.01))
+    assert recorded == [FINGERPRINT_HEAD, None] and len(lib.C) == meta["n"]
+    folder = ctx.cache_dir / "library" / common._library_key(cfg, fit)
+    artifacts.verify(folder, "library")
+    with np.load(src / FINGERPRINT_FILE) as fp:
+        assert fingerprint_mismatch(lib.C[::FINGERPRINT_EVERY], fp["C"]) is None
+    again = common.shape_library(_Ctx(cfg, ctx.output_root), fit, f1, np.full(2, 0.01))
+    assert recorded == [FINGERPRINT_HEAD, None]
+    np.testing.assert_array_equal(again.C, lib.C)
+    np.testing.assert_array_equal(again.R, lib.R)
     f2, info2 = fitted_features(_Ctx(cfg, ctx.output_root), fit)
     assert info2["features_source"] == "cache" and info2["key"] == info1["key"]
     with np.load(src / FINGERPRINT_FILE) as z:
@@ -185,6 +214,9 @@ def test_package_fit_round_trip_and_packaged_false(isolated, monkeypatch):
     with np.load(folder / FINGERPRINT_FILE) as z:
         C = z["C"]
         assert float(z["rms"]) == pytest.approx(reconstruction_rms(f0, C), rel=1e-12)
+        with np.load(_entries(first.output_root)[0] / common.LIBRARY_FILE) as lib:
+            np.testing.assert_array_equal(z["C_head"], lib["C"][:FINGERPRINT_HEAD:
+                                                                FINGERPRINT_HEAD_EVERY])
     np.testing.assert_array_equal(f1.encode(C.reshape(len(C), -1)),
                                   f0.encode(C.reshape(len(C), -1)))
     _, info2 = fitted_features(_Ctx(cfg, isolated / "c"), fit)  # packaged=false: fits here
@@ -230,22 +262,42 @@ def test_a_damaged_packaged_fit_is_not_used(isolated, monkeypatch, capsys):
     assert not cache.exists()
 
 
-def test_a_packaged_fit_of_other_shapes_is_not_used(isolated, monkeypatch, capsys):
+@pytest.mark.parametrize("head", [True, False], ids=["head", "older-fingerprint"])
+def test_a_packaged_fit_of_other_shapes_is_not_used(isolated, monkeypatch, capsys, head):
     """A packaged fit whose fingerprint no longer matches the shapes today's code records
-    (here: moved by 1 mm, the manifest sealed again) is refused, and the recorded shapes are
-    handed back for the fit."""
+    (here: moved by 1 mm, the manifest sealed again) is refused. The head of the motion is
+    what is checked; a fingerprint without one (older) is checked on the whole motion, whose
+    shapes are then handed back for the fit."""
     cfg, fit, key, folder = _packaged_copy(isolated, monkeypatch)
     with np.load(folder / FINGERPRINT_FILE) as z:
-        C, rms = z["C"], z["rms"]
-    np.savez(folder / FINGERPRINT_FILE, C=C + 1e-3, rms=rms)
+        arrays = {"C": z["C"] + 1e-3, "rms": z["rms"]}
+        if head:
+            arrays["C_head"] = z["C_head"] + 1e-3
+    np.savez(folder / FINGERPRINT_FILE, **arrays)
     artifacts.write_checked(folder)
     cache = isolated / "outputs" / "cache" / "features" / key
     features, library = common._install_packaged(SimpleNamespace(cfg=cfg), fit, key, cache,
                                                  DAEFeatures)
-    assert features is None and len(library["C"]) == fit.samples
+    assert features is None
+    assert library is None if head else len(library["C"]) == fit.samples
     err = capsys.readouterr().err
     assert "differ by 0.001" in err and "scripts/package_features" in err
     assert not cache.exists()
+
+
+def test_an_older_packaged_fingerprint_is_checked_on_the_whole_motion(isolated, monkeypatch):
+    """Without ``C_head`` the whole motion is recorded, checked against ``C`` and kept in the
+    cache entry as the planner's library (what every first job did before the head)."""
+    cfg, fit, key, folder = _packaged_copy(isolated, monkeypatch)
+    with np.load(folder / FINGERPRINT_FILE) as z:
+        np.savez(folder / FINGERPRINT_FILE, C=z["C"], rms=z["rms"])
+    artifacts.write_checked(folder)
+    cache = isolated / "outputs" / "cache" / "features" / key
+    features, library = common._install_packaged(SimpleNamespace(cfg=cfg), fit, key, cache,
+                                                 DAEFeatures)
+    assert features is not None and len(library["C"]) == fit.samples
+    with np.load(cache / common.LIBRARY_FILE) as z:
+        np.testing.assert_array_equal(z["C"], library["C"])
 
 
 def test_a_stray_cache_folder_is_discarded_not_a_crash(isolated, capsys):

@@ -223,16 +223,29 @@ LIBRARY_FILE = "library.npz"
 #: default job on a new machine does not spend half a minute fitting the default DAE. Each
 #: holds the ``model`` file and ``meta.json`` of a cache entry, ``fingerprint.npz`` and a
 #: ``SHA256SUMS`` manifest; ``scripts/package_features`` writes them. ``fingerprint.npz`` has
-#: every :data:`FINGERPRINT_EVERY`-th fitting shape (``C``) and the model's reconstruction RMS
-#: on them (``rms``). The key holds the configs, not the code, so a packaged fit is used only
-#: when the fitting shapes that today's code records (the planner's library, recorded anyway)
-#: match its fingerprint (:func:`fingerprint_mismatch`): a change to the rod or the random
-#: motion makes the job fit here instead, with a warning (and ``tests/test_packaged_features.py``
-#: fails, asking for a new packaged fit). ``meta.json`` also says on what platform it was fitted
+#: every :data:`FINGERPRINT_EVERY`-th fitting shape (``C``), the model's reconstruction RMS
+#: on them (``rms``), and every :data:`FINGERPRINT_HEAD_EVERY`-th of the first
+#: :data:`FINGERPRINT_HEAD` fitting shapes (``C_head``). The key holds the configs, not the
+#: code, so a packaged fit is used only when the fitting shapes that today's code records match
+#: its fingerprint (:func:`fingerprint_mismatch`): a change to the rod or the random motion makes
+#: the job fit here instead, with a warning (and ``tests/test_packaged_features.py`` fails,
+#: asking for a new packaged fit). ``meta.json`` also says on what platform it was fitted
 #: (:func:`fit_platform`).
+#:
+#: The first job checks ``C_head`` only: the random motion's shapes come one after the
+#: other, so its first 300 cost a tenth of all 3000 (0.27 s against 2.6 s on a 2.0 GHz AMD
+#: EPYC, a third of that first job's time after ``import mlflow``), and a change of the rod or
+#: of the random motion shows in them as in the whole motion (every shape moves, or the
+#: grippers do). The rest of the motion, the planner's library, is then recorded when a planner
+#: first needs it (:func:`shape_library`: ``<cache_dir>/library/<key>``, once per output
+#: folder), not by every first job; the test suite still checks the whole motion against
+#: ``C``. A packaged fingerprint without ``C_head`` (older) is checked on the whole motion.
 PACKAGED_DIR = Path(__file__).resolve().parent.parent / "features" / "packaged"
 FINGERPRINT_FILE = "fingerprint.npz"
 FINGERPRINT_EVERY = 100
+#: the head of the motion a first job records to check a packaged fit, and its stride
+FINGERPRINT_HEAD = 300
+FINGERPRINT_HEAD_EVERY = 10
 #: largest difference (in the shapes' units: m on the sim's direct path) between a fitting
 #: shape recorded here and the same shape of a packaged fit's fingerprint for the two to be
 #: the same: far above the last digits another BLAS kernel changes (the rod is solved to
@@ -336,13 +349,14 @@ def package_fit(entry: Path, root: Path = PACKAGED_DIR) -> Path:
                          "a dataset, or an entry made before libraries were kept)")
     with np.load(entry / LIBRARY_FILE) as z:
         C = np.asarray(z["C"][::FINGERPRINT_EVERY], dtype=float)
+        C_head = np.asarray(z["C"][:FINGERPRINT_HEAD:FINGERPRINT_HEAD_EVERY], dtype=float)
     rms = reconstruction_rms(load_features(entry / meta["model_file"]), C)
     dest = Path(root) / meta["key"]
     tmp = staging_dir(dest)
     shutil.copyfile(entry / meta["model_file"], tmp / meta["model_file"])
     meta["platform"] = fit_platform()
     (tmp / "meta.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
-    np.savez(tmp / FINGERPRINT_FILE, C=C, rms=np.array(rms))
+    np.savez(tmp / FINGERPRINT_FILE, C=C, rms=np.array(rms), C_head=C_head)
     artifacts.write_checked(tmp)
     os.chmod(tmp, 0o755)  # mkdtemp's 0o700 is not what a shipped folder should have
     if dest.exists():
@@ -354,11 +368,15 @@ def package_fit(entry: Path, root: Path = PACKAGED_DIR) -> Path:
 def _install_packaged(ctx: Any, fit: FitSettings, key: str, cache: Path, cls: type
                       ) -> tuple[Any, dict[str, np.ndarray] | None]:
     """The packaged fit of ``key`` (:data:`PACKAGED_DIR`), loaded, and written into the cache
-    entry ``cache`` with the fitting shapes recorded here (the planner's library; sealed and
-    published as a fit made here would be, so nothing changes a published entry later).
+    entry ``cache`` (sealed and published as a fit made here would be, marked ``packaged``)
+    once the head of the random motion recorded here matches its fingerprint's ``C_head``
+    (:data:`PACKAGED_DIR`); the entry holds no library then, and :func:`shape_library` records
+    it when a planner needs it. A fingerprint without ``C_head`` is checked on the whole
+    motion, which then goes into the entry as the planner's library.
     Returns ``(features, library)``; features is None when rodexp ships no fit for this key,
     when its files do not match their manifest, or when the shapes recorded here do not match
-    its fingerprint (a warning each; the caller then fits, on ``library`` when recorded)."""
+    its fingerprint (a warning each; the caller then fits, on ``library`` when the whole motion
+    was recorded, else None)."""
     import shutil
     import sys
 
@@ -378,36 +396,46 @@ def _install_packaged(ctx: Any, fit: FitSettings, key: str, cache: Path, cls: ty
         if meta.get("key") != key:
             raise ValueError(f"meta.json says key {meta.get('key')!r}, not {key!r}")
         with np.load(src / FINGERPRINT_FILE) as z:
-            C_fp = np.asarray(z["C"], dtype=float)
+            head = "C_head" in z.files
+            C_fp = np.asarray(z["C_head" if head else "C"], dtype=float)
         features = cls.load(src / meta["model_file"])
     except (artifacts.IntegrityError, ValueError, OSError, KeyError) as exc:
         refuse(str(exc))
         return None, None
-    library = _random_motion_library(ctx, fit)
-    C = np.asarray(library["C"], dtype=float)[::FINGERPRINT_EVERY]
+    if head:
+        library = None
+        shapes = _random_motion_library(ctx, fit, min(FINGERPRINT_HEAD, fit.samples))["C"]
+        C = np.asarray(shapes, dtype=float)[::FINGERPRINT_HEAD_EVERY]
+    else:
+        library = _random_motion_library(ctx, fit)
+        C = np.asarray(library["C"], dtype=float)[::FINGERPRINT_EVERY]
     why = fingerprint_mismatch(C, C_fp)
     if why is not None:
         refuse(f"{why} since it was packaged (scripts/package_features packages it again)")
         return None, library
     tmp = staging_dir(cache)
     shutil.copyfile(src / meta["model_file"], tmp / meta["model_file"])
-    np.savez(tmp / LIBRARY_FILE, **library)
+    if library is not None:
+        np.savez(tmp / LIBRARY_FILE, **library)
     (tmp / "meta.json").write_text(json.dumps({**meta, "packaged": True}))
     artifacts.write_checked(tmp)
     publish(tmp, cache)  # a parallel job that got there first: theirs is the same
     return features, library
 
 
-def _random_motion_library(ctx: Any, fit: FitSettings) -> dict[str, np.ndarray]:
+def _random_motion_library(ctx: Any, fit: FitSettings, n: int | None = None
+                           ) -> dict[str, np.ndarray]:
     """The random-motion shapes of ``fit`` on this run's backend (or ``fit.backend``;
     extracted from frames with a camera) with their poses: ``{"C": (n, N, 2), "R": (n, q),
-    "segment": (n,), "r_start": (q,)}``."""
+    "segment": (n,), "r_start": (q,)}``; ``n`` (default ``fit.samples``): the first n of
+    them (the same shapes as the first n of a longer recording)."""
     from rodexp import registry
 
     backend = registry.create_from_config("backend", fit_backend_node(ctx.cfg, fit))
     try:
         C, R, seg = random_motion_centerlines(
-            backend, fit.samples, np.random.default_rng(fit.seed), fit.max_linear_step_m,
+            backend, fit.samples if n is None else n, np.random.default_rng(fit.seed),
+            fit.max_linear_step_m,
             fit.max_angular_step_rad, extractor=observation_extractor(ctx), with_segments=True,
         )
         r_start = np.asarray(backend.reset().r, dtype=float)
@@ -423,9 +451,10 @@ def shape_library(ctx: Any, fit: FitSettings, features: Any, dof_scale: np.ndarr
     * random-motion fits: the fitting shapes, stored beside the model in the features cache
       entry (recorded again, from the same seed, for an entry made before libraries were);
     * ``fit.dataset``: the dataset's shapes and poses (one continuous recording);
-    * ``fit.model`` (a trained model whose fitting data this run does not have): the
-      random-motion shapes of ``fit.samples`` / ``fit.seed`` on this run's backend, cached
-      under ``<cache_dir>/library/<key>``.
+    * ``fit.model`` (a trained model whose fitting data this run does not have), or a cache
+      entry installed from a packaged fit (which holds no library: :func:`_install_packaged`):
+      the random-motion shapes of ``fit.samples`` / ``fit.seed`` on this run's backend,
+      cached under ``<cache_dir>/library/<key>``.
 
     dof_scale: (q,) the run's per-step limits (pose distances are measured in steps).
     """
@@ -446,17 +475,18 @@ def shape_library(ctx: Any, fit: FitSettings, features: Any, dof_scale: np.ndarr
     else:
         # a folder sealed with a SHA256SUMS manifest (artifacts.write_checked): the features
         # cache entry (fitted_features verified it just before), or a library of its own
-        if fit.model:
+        folder = Path(ctx.cache_dir) / "features" / _cache_key(ctx.cfg, fit, None)
+        own = bool(fit.model) or (not (folder / LIBRARY_FILE).is_file()
+                                  and _installed_from_package(folder))
+        if own:
             folder = Path(ctx.cache_dir) / "library" / _library_key(ctx.cfg, fit)
-        else:
-            folder = Path(ctx.cache_dir) / "features" / _cache_key(ctx.cfg, fit, None)
         path = folder / LIBRARY_FILE
-        if path.is_file() and (not fit.model or artifacts.verify_or_discard(folder, "library")):
+        if path.is_file() and (not own or artifacts.verify_or_discard(folder, "library")):
             with np.load(path) as z:
                 data = {k: z[k] for k in ("C", "R", "segment", "r_start")}
         else:
             data = _random_motion_library(ctx, fit)
-            if fit.model:  # a folder of its own, written aside and renamed into place
+            if own:  # a folder of its own, written aside and renamed into place
                 tmp = staging_dir(folder)
                 np.savez(tmp / LIBRARY_FILE, **data)
                 artifacts.write_checked(tmp)
@@ -471,6 +501,14 @@ def shape_library(ctx: Any, fit: FitSettings, features: Any, dof_scale: np.ndarr
     return ShapeLibrary(C=C, R=np.asarray(data["R"], float), S=S,
                         segment=np.asarray(data["segment"]), r_start=data["r_start"],
                         dof_scale=np.asarray(dof_scale, dtype=float))
+
+
+def _installed_from_package(entry: Path) -> bool:
+    """Whether the features cache entry ``entry`` was installed from a packaged fit."""
+    try:
+        return bool(json.loads((entry / "meta.json").read_text()).get("packaged"))
+    except (OSError, ValueError):
+        return False
 
 
 def _library_key(cfg: Any, fit: FitSettings) -> str:
