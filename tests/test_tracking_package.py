@@ -73,6 +73,8 @@ def test_flush_renders_kept_figures(outputs, tmp_path):
 
 def test_a_new_store_is_announced_once(tmp_path, capsys, monkeypatch):
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    # no schema template (tests/test_store_template.py): MLflow creates the store itself
+    monkeypatch.setenv("RODEXP_SCHEMA_DIR", str(tmp_path / "no-templates"))
     uri = tracking.tracking_uri(tmp_path / "out")
     assert tracking.check_store(uri) is True  # no MLflow schema yet
     tracking.announce_if_new(uri, True)

@@ -4,7 +4,9 @@ The tracking URI is ``MLFLOW_TRACKING_URI`` if set, else a SQLite database
 ``<outputs>/mlflow.db`` (artifacts under ``<outputs>/mlartifacts``). :func:`check_store` fails
 within a few seconds, naming the URI, when the store cannot be used; on a store that has no
 schema yet it prints one line saying that MLflow is creating it (the first run on a new store
-takes several seconds more: MLflow's own schema migrations).
+takes several seconds more: MLflow's own schema migrations), unless it could make the new store
+a copy of a template of MLflow's schema (:mod:`rodexp.tracking.template`, built by
+``scripts/install``).
 """
 
 from __future__ import annotations
@@ -102,6 +104,9 @@ def check_store(uri: str, timeout_s: float = CHECK_TIMEOUT_S) -> bool:
     * ``sqlite:///``: the database's folder must exist or be creatable, and the database must
       take a write lock within ``timeout_s`` (a read-only file or folder, a file that is not a
       database, a path through a regular file all fail here, not after minutes in MLflow);
+      a database that does not exist yet is first made a copy of MLflow's empty schema when
+      a template of it was built (:mod:`rodexp.tracking.template`: milliseconds instead of
+      MLflow's migrations), and is then not new;
     * other stores (``file:``, ``postgresql://``, ``databricks``): not checked.
     """
     hint = ("set MLFLOW_TRACKING_URI to a store you can reach and write, or unset it for the "
@@ -141,6 +146,10 @@ def check_store(uri: str, timeout_s: float = CHECK_TIMEOUT_S) -> bool:
     if db.is_dir():
         raise TrackingStoreError(f"MLflow tracking store {uri}: {db} is a folder, not a "
                                  f"database file; {hint}")
+    if not db.exists():  # a new store: a copy of MLflow's schema if one was built
+        from rodexp.tracking.template import install
+
+        install(db)
     try:
         con = sqlite3.connect(str(db), timeout=timeout_s)
         try:
