@@ -272,3 +272,26 @@ def test_step_constraints_are_an_inner_approximation(layout):
     assert n_ok > 50
     lim = b.step_constraints(max_step).distances[0]
     assert lim.r_max - lim.dist < 0.02  # the walk did reach the limit
+
+
+@pytest.mark.parametrize("layout", ["paper_sim", "dual_arm"])
+def test_reset_reuses_the_start_equilibrium(layout):
+    """The start pose is solved once per backend: a later reset, after motion and after
+    its state was changed in place, gives bit for bit the first reset's rod and solves
+    nothing; a new backend gives the same rod too."""
+    b = SimBackend(layout=layout)
+    first = b.reset()
+    theta0 = b.sol_.theta.copy()
+    n = b.n_solves_
+    assert n == 1
+    b.apply(np.full(b.q, 0.004))
+    moved = b.n_solves_
+    assert moved > n
+    b.sol_.theta[:] = 0.0  # in place: must not reach the stored start solution
+    b.sol_.points[:] = 0.0
+    again = b.reset()
+    assert b.n_solves_ == moved  # no new solve for the start pose
+    np.testing.assert_array_equal(again.centerline, first.centerline)
+    np.testing.assert_array_equal(b.sol_.theta, theta0)
+    fresh = SimBackend(layout=layout).reset()
+    np.testing.assert_array_equal(fresh.centerline, first.centerline)

@@ -26,6 +26,7 @@ Gravity (``gravity_mps2`` > 0) acts along -y.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -172,6 +173,12 @@ def node_stiffness(c: SimBackendConfig) -> np.ndarray:
     return stiffness_profile(c.stiffness_profile, c.n_points, c.stiffness_end_ratio)
 
 
+def _copy_solution(sol: RodSolution) -> RodSolution:
+    """A copy of ``sol`` that shares no array or dict with it."""
+    return dataclasses.replace(sol, theta=sol.theta.copy(), mu=sol.mu.copy(),
+                               points=sol.points.copy(), info=dict(sol.info))
+
+
 class SimBackend(Plugin):
     """Simulated planar rod (see the module docstring for layouts and conventions).
 
@@ -232,6 +239,7 @@ class SimBackend(Plugin):
         self.ends_: np.ndarray | None = None
         self.sol_: RodSolution | None = None
         self._eq_cache: tuple[np.ndarray, RodSolution] | None = None
+        self._start_sol: RodSolution | None = None  # the start pose's equilibrium (reset)
         self.n_solves_ = 0
         self.n_snaps_ = 0
 
@@ -379,14 +387,22 @@ class SimBackend(Plugin):
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None) -> Observation:
         """Rod at the configured start pose (deterministic; ``seed`` is reserved). With
-        ``observation=image`` the camera's noise stream restarts from ``camera.seed``."""
+        ``observation=image`` the camera's noise stream restarts from ``camera.seed``.
+
+        The start pose's equilibrium is a cold solve (the lowest-energy minimum from a few
+        guesses, 8-16 ms here), a function of the configuration alone: it is solved at the
+        first reset and every later reset takes a copy of it, the same numbers (a
+        100-target ``deform`` run resets 201 times). ``info["solve_ms"]`` is then the copy's
+        cost and ``n_solves`` does not count it."""
         self.camera_ = None
         ends = self._start.copy()
         msg = self._violation(self.r_from_ends(ends))
         if msg is not None:
             raise InfeasibleCommandError(f"start pose infeasible: {msg}")
         t0 = time.perf_counter()
-        self.sol_ = self._solve(ends, None)
+        if self._start_sol is None:
+            self._start_sol = self._solve(ends, None)
+        self.sol_ = _copy_solution(self._start_sol)
         self.ends_ = ends
         self.n_snaps_ = 0
         return self._obs(
