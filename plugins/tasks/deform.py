@@ -2,10 +2,11 @@
 
 For each target (Sec. 5.3, done the same way in simulation): from the start pose, move the
 grippers to a random reachable pose, record its centerline c* (a shape that differs from the
-start by at least ``target_min_change_rel`` x rod length RMS per point), move back to the
-start, estimate J_0 by small exploratory moves, then servo with the configured features,
-estimator and controller until the RMS point error is at most ``tol_rel`` x rod length, or
-``max_steps`` have passed.
+start by at least ``target_min_change_rel`` x rod length RMS per point), go back to the
+start (the backend's reset: the simulators restore their start state, the real cell moves
+back under its safety rules), estimate J_0 by small exploratory moves, then servo with the
+configured features, estimator and controller until the RMS point error is at most
+``tol_rel`` x rod length, or ``max_steps`` have passed.
 
 The targets depend only on ``target_seed`` and the backend config, so every job of a sweep
 over estimators or controllers works on identical targets.
@@ -108,11 +109,16 @@ class Target:
 
 def make_target(backend: Any, rng: np.random.Generator, obs0: Any, min_change: float,
                 attempts: int = 50, extractor: Any = None,
-                max_step: np.ndarray | None = None) -> Target:
+                max_step: np.ndarray | None = None, return_home: bool = True) -> Target:
     """Move to a random reachable pose whose shape differs from the start by at least
     ``min_change`` (RMS per point, in the backend's metres where it knows the centerline),
     record c* (extracted from the frame when an ``extractor`` is given), move back.
-    ``max_step`` (q,): the step limits the path length is measured in (default 1 per DOF)."""
+    ``max_step`` (q,): the step limits the path length is measured in (default 1 per DOF).
+
+    A pose that differs too little is always left by moving back, and the next draw starts
+    there. With ``return_home=False`` the rod stays at the accepted target: for a caller
+    that resets the backend next (``deform`` does), which saves the motion back, a
+    quasi-static path as long as the one out."""
     c0 = np.asarray(obs0.centerline if obs0.centerline is not None
                     else loop.centerline_of(obs0, extractor), dtype=float)
     c0_loop = loop.centerline_of(obs0, extractor) if extractor is not None else c0
@@ -127,8 +133,10 @@ def make_target(backend: Any, rng: np.random.Generator, obs0: Any, min_change: f
         c_star = loop.centerline_of(obs, extractor) if extractor is not None else c_ref
         snapped = obs.info.get("snapped")
         r_reached = np.asarray(obs.r, dtype=float)
-        backend.move_to(r0)
-        if c_ref.shape == c0.shape and metrics.rms_point_error(c_ref, c0) >= min_change:
+        accept = c_ref.shape == c0.shape and metrics.rms_point_error(c_ref, c0) >= min_change
+        if return_home or not accept:
+            backend.move_to(r0)
+        if accept:
             init = metrics.rms_point_error(c0_loop, c_star)
             unit = 1.0 if extractor is None else _px_per_rod(c0_loop, L)
             return Target(c_star, r_reached, float(np.max(np.abs(r_reached - r0) / scale)),
@@ -210,7 +218,8 @@ class DeformTask(Plugin):
                 obs = backend.reset(seed=ctx.seed)
                 rng = np.random.default_rng([tc.target_seed, i])
                 targets.append(make_target(backend, rng, obs, tc.target_min_change_rel * L,
-                                           extractor=extractor, max_step=max_step))
+                                           extractor=extractor, max_step=max_step,
+                                           return_home=False))  # reset next
             ctx.log_dict({"c_star": [t.c_star.tolist() for t in targets]}, "targets.json")
             for i, target in enumerate(targets):
                 obs = backend.reset(seed=ctx.seed)

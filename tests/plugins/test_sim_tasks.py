@@ -134,3 +134,39 @@ def test_bench_sim_reports_all_metrics(tmp_path):
     assert out["solve_ms"] == out["solve_ms_N100"]
     assert out["sim_shape_error_m"] < 1e-3 and out["paper_shape_error_m"] < 5e-3
     assert "bench_sim.json" in ctx.artifacts
+
+
+@pytest.mark.parametrize("layout,hard", [("paper_sim", 0.23), ("dual_arm", 0.5)])
+def test_make_target_without_return_home_gives_the_same_targets(layout, hard):
+    """deform's targets (make_target, return_home=False: the rod stays at the target and
+    deform resets next) are bit for bit those of the motion that returns home, also when
+    draws are rejected for changing the shape too little (a draw after a rejection starts
+    where the motion back left the rod, in both)."""
+    from rodexp.plugins.tasks.deform import make_target
+
+    b = registry.create("backend", "sim", layout=layout)
+    L = b.rod_length_m
+    draws = {"n": 0}
+    sample = b.sample_r
+
+    def counted(rng):
+        draws["n"] += 1
+        return sample(rng)
+
+    b.sample_r = counted
+    for min_change in (0.03 * L, hard * L):  # the default, and one that rejects draws
+        # (hard: about the 40th percentile of a draw's RMS change / L in this layout)
+        draws["n"] = 0
+        for i in range(4):
+            obs0 = b.reset()
+            home = make_target(b, np.random.default_rng([7, i]), obs0, min_change)
+            np.testing.assert_array_equal(b.state()["r"], obs0.r)  # back at the start
+            obs0 = b.reset()
+            stay = make_target(b, np.random.default_rng([7, i]), obs0, min_change,
+                               return_home=False)
+            np.testing.assert_array_equal(np.asarray(b.state()["r"]), stay.r_star)
+            np.testing.assert_array_equal(stay.r_star, home.r_star)
+            np.testing.assert_array_equal(stay.c_star, home.c_star)
+            assert stay.initial_error_rel == home.initial_error_rel
+        if min_change == hard * L:
+            assert draws["n"] > 2 * 4  # some draws were rejected
