@@ -26,7 +26,6 @@ Gravity (``gravity_mps2`` > 0) acts along -y.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -171,12 +170,6 @@ def node_stiffness(c: SimBackendConfig) -> np.ndarray:
         ei = np.interp(np.linspace(0, 1, c.n_points), np.linspace(0, 1, v.size), v)
         return ei / ei.mean()
     return stiffness_profile(c.stiffness_profile, c.n_points, c.stiffness_end_ratio)
-
-
-def _copy_solution(sol: RodSolution) -> RodSolution:
-    """A copy of ``sol`` that shares no array or dict with it."""
-    return dataclasses.replace(sol, theta=sol.theta.copy(), mu=sol.mu.copy(),
-                               points=sol.points.copy(), info=dict(sol.info))
 
 
 class SimBackend(Plugin):
@@ -402,7 +395,7 @@ class SimBackend(Plugin):
         t0 = time.perf_counter()
         if self._start_sol is None:
             self._start_sol = self._solve(ends, None)
-        self.sol_ = _copy_solution(self._start_sol)
+        self.sol_ = self._start_sol.copy()
         self.ends_ = ends
         self.n_snaps_ = 0
         return self._obs(

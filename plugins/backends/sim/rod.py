@@ -78,7 +78,7 @@ every shape is a stable equilibrium of its ends either way.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -205,6 +205,11 @@ class RodSolution:
     iterations: int
     method: str  # "newton" | "descent" (fallback from a warm start) | "cold"
     info: dict = field(default_factory=dict)
+
+    def copy(self) -> RodSolution:
+        """A copy that shares no array or dict with this one."""
+        return replace(self, theta=self.theta.copy(), mu=self.mu.copy(),
+                       points=self.points.copy(), info=dict(self.info))
 
 
 class RodModel:
