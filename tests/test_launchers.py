@@ -28,7 +28,9 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.slow
+# one worker runs them one after the other (scripts/test runs pytest-xdist with --dist
+# loadgroup): two Ray clusters or a Ray cluster beside SLURM would share the two cores
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("clusters")]
 
 SWEEP = ["seed=0,1", "features=pca", "task.n_targets=2"]
 VENV_BIN = Path(sys.executable).parent
